@@ -2,7 +2,7 @@
 
     python benchmarks/bench_paper.py [--repeat 3] [--stop-time 200] [--json FILE]
 
-Modes, each run through the FMUs (``orchestrator.runner``) and directly (``orchestrator.direct``):
+Modes, each run through the FMUs (``orchestrator.runner``) and directly (``orchestrator.formation.direct``):
 
 * ``adaptive``: adaptive NN control for the whole run (the paper's Table 3, left column);
 * ``experience``: experience-based control for the whole run, from the weights learned by a
@@ -29,9 +29,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from orchestrator.direct import run_direct  # noqa: E402
+from orchestrator.formation.direct import run_direct  # noqa: E402
 from orchestrator.runner import run_scenario  # noqa: E402
-from orchestrator.scenario import parse_scenario  # noqa: E402
+from orchestrator.formation.scenario import parse_scenario  # noqa: E402
 
 PAPER = ROOT / "scenarios" / "paper_lozenge.toml"
 

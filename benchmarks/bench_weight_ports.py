@@ -23,8 +23,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from orchestrator.build import FMUS, FmuSpec, build_all, build_fmu  # noqa: E402
-from orchestrator.slave import Slave, unpack  # noqa: E402
+from orchestrator.tooling.build import FMUS, FmuSpec, build_all, build_fmu  # noqa: E402
+from orchestrator.master.slave import Slave, unpack  # noqa: E402
 
 
 def timed(fn, repeat):
@@ -73,7 +73,7 @@ def plain_variant(tmp: Path) -> Path:
     script = "formation_controller_plain_fmu.py"  # a unique module name: both load in this process
     (folder / script).write_text(stripped)
     plain = FmuSpec("formation_controller", script, spec.options)
-    import orchestrator.build as b
+    import orchestrator.tooling.build as b
 
     saved = b.FMU_SOURCES
     b.FMU_SOURCES = tmp

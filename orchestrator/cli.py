@@ -69,11 +69,20 @@ def main(argv=None) -> int:
                                    "parameter names, initial errors inside the funnel) without stepping.")
     p.add_argument("scenario", type=Path, help="scenario TOML file")
 
-    p = sub.add_parser("run", help="run a scenario", description="Co-simulate a scenario and write results, summary and plots.")
-    p.add_argument("scenario", type=Path, nargs="?", default=Path(PAPER), help=f"scenario TOML file (default: {PAPER})")
+    p = sub.add_parser("run", help="run a scenario or an OSP system structure",
+                       description="Co-simulate a scenario and write results, summary and plots; or run an OSP-IS "
+                                   "system structure (OspSystemStructure.xml, or a folder holding one) of FMI 2.0 "
+                                   "co-simulation FMUs in the same master.")
+    p.add_argument("scenario", type=Path, nargs="?", default=Path(PAPER),
+                   help=f"scenario TOML file, or an OSP system structure (default: {PAPER})")
     p.add_argument("--out", type=Path, default=None, help="output folder (default: runs/<name>-<timestamp>)")
     p.add_argument("--stop-time", type=float, default=None, metavar="T", help="stop at T s instead of the scenario's stop_time")
     p.add_argument("--no-plots", action="store_true", help="do not draw the figures")
+    p.add_argument("--step-size", type=float, default=None, metavar="H",
+                   help="OSP systems only: the macro step (default: the file's BaseStepSize)")
+    p.add_argument("--algorithm", choices=("jacobi", "gauss-seidel"), default=None,
+                   help="OSP systems only (default jacobi, as libcosim's fixedStep); gauss-seidel steps the "
+                        "simulators in the file's order")
 
     p = sub.add_parser("plot", help="draw the figures of a finished run", description="Draw the PNG figures of a run folder.")
     p.add_argument("run_dir", type=Path, help="a folder written by 'auh-formation run'")
@@ -116,7 +125,7 @@ def _bad_input(err) -> int:
 def cmd_build(args) -> int:
     from fmpy.validation import validate_fmu
 
-    from .build import DEFAULT_BUILD_DIR, FMUS, BuildError, build_specs, controller_spec
+    from .tooling.build import DEFAULT_BUILD_DIR, FMUS, BuildError, build_specs, controller_spec
 
     specs = list(FMUS.values()) + ([controller_spec(args.nodes)] if args.nodes else [])
     try:
@@ -137,22 +146,19 @@ def cmd_build(args) -> int:
 
 
 def cmd_validate(args) -> int:
-    from .runner import Session, prepare
-    from .scenario import ScenarioError, load_scenario
-    from .slave import SimulationError
+    from .formation.scenario import ScenarioError, load_scenario
+    from .master.execution import Execution
+    from .master.slave import SimulationError
+    from .runner import prepare
 
     try:
         scenario = load_scenario(args.scenario)
-        _, descriptions, system = prepare(scenario)
-        session = None
+        form = prepare(scenario)
         try:
-            session = Session(system, descriptions)
-            session.initialize(scenario, None)
+            with Execution(form.structure, form.algorithm(), form.fmu_descriptions) as execution:
+                execution.initialize(form.check_initial_funnel)
         except SimulationError as err:
             raise InputError(f"initialization failed: {err}") from None
-        finally:
-            if session is not None:
-                session.close()
     except (ScenarioError, InputError) as err:
         return _bad_input(err)
     print(f"{args.scenario}: valid ({len(scenario.agents)} agents, {scenario.steps} steps of {scenario.step_size:g} s, "
@@ -161,12 +167,17 @@ def cmd_validate(args) -> int:
 
 
 def cmd_run(args) -> int:
+    from .formation.scenario import ScenarioError, load_scenario
     from .runner import run_scenario
-    from .scenario import ScenarioError, load_scenario
 
+    if args.scenario.suffix.lower() == ".xml" or args.scenario.is_dir():
+        return _run_system(args)
     try:
         if args.out is not None and args.out.exists() and not args.out.is_dir():
             raise InputError(f"--out: {args.out} is a file; give a folder for the run")
+        if args.step_size is not None or args.algorithm is not None:
+            raise InputError("--step-size and --algorithm apply to OSP system structures; a scenario sets them in "
+                             "[simulation]")
         scenario = load_scenario(args.scenario)
         if args.stop_time is not None:
             if not args.stop_time > scenario.start_time:
@@ -179,13 +190,32 @@ def cmd_run(args) -> int:
     except (ScenarioError, InputError) as err:
         return _bad_input(err)
     if not args.no_plots:
-        from .plots import plot_run
+        from .outputs.plots import plot_run
 
         try:
             plot_run(result.run_dir)
         except Exception as err:  # a figure must never lose the results
             print(f"auh-formation: warning: plots failed: {err}", file=sys.stderr)
     print(report(result))
+    return result.exit_code
+
+
+def _run_system(args) -> int:
+    """``run`` of an OSP-IS system structure: the generic master, no formation knowledge."""
+    from .master.osp import OspError
+    from .runner import run_system
+
+    try:
+        result = run_system(args.scenario, args.out, args.stop_time, args.step_size, args.algorithm or "jacobi",
+                            log=lambda text: print(text, file=sys.stderr))
+    except (OspError, InputError) as err:
+        return _bad_input(err)
+    s = result.summary
+    print(f"run folder: {result.run_dir}")
+    if not s["complete"]:
+        print(f"INCOMPLETE: {s['error']}")
+    print(f"{len(s['system']['simulators'])} simulators, {len(s['system']['functions'])} functions, "
+          f"{s['steps']} steps of {s['step_size']:g} s ({s['algorithm']}), wall time {s['wall_time']:.2f} s")
     return result.exit_code
 
 
@@ -210,7 +240,7 @@ def report(result) -> str:
 
 
 def cmd_plot(args) -> int:
-    from .plots import plot_run
+    from .outputs.plots import plot_run
 
     if not (args.run_dir / "results.csv").is_file():
         return _bad_input(f"{args.run_dir}: no results.csv here; give a folder written by 'auh-formation run'")
@@ -220,8 +250,8 @@ def cmd_plot(args) -> int:
 
 
 def cmd_export(args) -> int:
-    from .export import export_scenario
-    from .scenario import ScenarioError, load_scenario, parse_scenario
+    from .formation.scenario import ScenarioError, load_scenario, parse_scenario
+    from .outputs.export import export_scenario
 
     try:
         scenario = load_scenario(args.scenario)
@@ -238,8 +268,8 @@ def cmd_export(args) -> int:
 
 
 def cmd_docs(args) -> int:
-    from .build import build_all
-    from .fmu_docs import DOCS, generate
+    from .tooling.build import build_all
+    from .tooling.fmu_docs import DOCS, generate
 
     for path in generate(build_all(log=lambda *a: None), args.out or DOCS):
         print(path)
@@ -247,8 +277,8 @@ def cmd_docs(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from .report import build_report
-    from .scenario import ScenarioError
+    from .formation.scenario import ScenarioError
+    from .outputs.report import build_report
 
     try:
         path = build_report(args.out, quick=args.quick, log=lambda text: print(text, file=sys.stderr))

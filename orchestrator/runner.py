@@ -1,6 +1,10 @@
-"""Run a scenario end to end: build, load, initialize, execute, record, summarize.
+"""Run a scenario or a system structure end to end: build, load, initialize, execute, record, summarize.
 
-``run_scenario(path_or_scenario) -> Result`` is the Python API behind ``auh-formation run``.
+``run_scenario(path_or_scenario) -> Result`` is the Python API behind ``auh-formation run
+SCENARIO.toml``; ``run_system(path) -> Result`` runs an OSP-IS system structure
+(``auh-formation run OspSystemStructure.xml``) in the same master. The formation knowledge
+comes from :mod:`orchestrator.formation.structure`, the stepping from
+:mod:`orchestrator.master`.
 """
 
 from __future__ import annotations
@@ -19,12 +23,12 @@ import numpy as np
 import auh_formation
 from auh_formation.files import atomic_write_text
 
-from .build import DEFAULT_BUILD_DIR, FMUS, build_specs, controller_spec
-from .execution import Execution, Outcome, TrackingMonitor
-from .recorder import Recorder
-from .scenario import Scenario, ScenarioError, load_scenario
-from .slave import SimulationError, Slave, unpack
-from .system import SystemStructure, system_structure, vector
+from .formation.scenario import Scenario, ScenarioError, load_scenario
+from .formation.structure import Formation, formation
+from .master.execution import Execution, Outcome, read_descriptions
+from .master.recorder import Recorder, all_outputs, read_table
+from .master.slave import SimulationError
+from .tooling.build import DEFAULT_BUILD_DIR, FMUS, build_specs, controller_spec
 
 ROLE_FMU = {"leader": "leader", "plant": "auh_plant", "controller": "formation_controller"}
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
@@ -56,13 +60,6 @@ class Result:
         return self._table
 
 
-def read_table(path: Path) -> dict[str, np.ndarray]:
-    with open(path) as f:
-        header = f.readline().strip().split(",")
-    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
-    return {name: data[:, i] for i, name in enumerate(header)}
-
-
 def resolve_fmus(scenario: Scenario, build_dir: Path = DEFAULT_BUILD_DIR, log=print) -> dict[str, Path]:
     """FMU file per role: the scenario's own, or the built-in ones (built if needed)."""
     specs = {role: controller_spec(scenario.controller_nodes) if role == "controller" else FMUS[ROLE_FMU[role]]
@@ -71,173 +68,165 @@ def resolve_fmus(scenario: Scenario, build_dir: Path = DEFAULT_BUILD_DIR, log=pr
     return {role: path if path is not None else built[specs[role].tag] for role, path in scenario.fmus.items()}
 
 
-def prepare(scenario: Scenario, build_dir: Path = DEFAULT_BUILD_DIR, log=None):
-    """``(fmus, descriptions, system)`` of a scenario: FMUs resolved (built if needed), their
-    modelDescriptions, and the checked system structure."""
+def prepare(scenario: Scenario, build_dir: Path = DEFAULT_BUILD_DIR, log=None, run_dir: Path | None = None) -> Formation:
+    """The checked formation of a scenario: FMUs resolved (built if needed), their
+    modelDescriptions read, the system structure made."""
     fmus = resolve_fmus(scenario, build_dir, log=log or (lambda *a: None))
-    descriptions = load_descriptions(fmus)
-    return fmus, descriptions, system_structure(scenario, fmus, descriptions)
+    try:
+        by_path = read_descriptions(set(fmus.values()))
+    except SimulationError as err:
+        role = next(r for r, p in fmus.items() if str(p) == err.instance)
+        raise ScenarioError(f"fmus.{role}: {err}") from None
+    return formation(scenario, fmus, {role: by_path[Path(p)] for role, p in fmus.items()}, run_dir)
 
 
-def load_descriptions(fmus: dict[str, Path]) -> dict:
-    from fmpy import read_model_description
-
-    out = {}
-    for role, path in fmus.items():
-        try:
-            out[role] = read_model_description(str(path))
-        except Exception as err:
-            raise ScenarioError(f"fmus.{role}: {path} is not a readable FMU: {err}") from None
-    return out
-
-
-def default_run_dir(scenario: Scenario) -> Path:
+def default_run_dir(name: str) -> Path:
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
-    return Path("runs") / f"{scenario.name}-{stamp}"
+    return Path("runs") / f"{name}-{stamp}"
 
 
-class Session:
-    """The slaves of one system: extracted once per FMU file, always closed."""
+class FmuLog:
+    """Collects every FMU message for ``fmu.log``; echoes problems to ``log``."""
 
-    def __init__(self, system: SystemStructure, descriptions: dict, log=None):
-        self.system = system
-        self.slaves: dict[str, Slave] = {}
-        folders = {path: unpack(path) for path in {inst.fmu for inst in system.instances}}
-        for inst in system.instances:
-            self.slaves[inst.name] = Slave(inst.name, descriptions[inst.role], folders[inst.fmu], log)
+    def __init__(self, log=None):
+        self.lines, self.log = [], log
 
-    def close(self) -> None:
-        for slave in self.slaves.values():
-            slave.close()
+    def __call__(self, instance, status, text):
+        self.lines.append(f"[{status}] {instance}: {text}")
+        if self.log is not None and status != "OK":
+            self.log(f"[{status}] {instance}: {text}")
 
-    def start(self, scenario: Scenario, run_dir: Path | None) -> None:
-        """Instantiate every instance, set its parameters and enter Initialization Mode; take
-        the leader and the plants out of it, and feed the controllers their inputs at t0."""
-        t0 = scenario.start_time
-        slaves, system = self.slaves, self.system
-        for slave in slaves.values():
-            slave.instantiate()
-            slave.setup(t0)
-        for inst in system.instances:
-            values = dict(inst.parameters)
-            if inst.role == "controller" and run_dir is not None:
-                agent = next(a for a in system.agents if a.controller == inst.name)
-                values["experience_out"] = str((run_dir / "experience" / f"{agent.name}.json").resolve())
-            slaves[inst.name].set_parameters(values, t0)
-        for slave in slaves.values():
-            slave.enter_initialization(t0)
-        slaves["leader"].exit_initialization(t0)
-        for agent in system.agents:
-            slaves[agent.plant].exit_initialization(t0)
-        for c in system.connections:  # the same wiring the execution uses, applied once at t0
-            if c.target in {a.controller for a in system.agents}:
-                slaves[c.target].block(c.target_variables).set(t0, slaves[c.source].block(c.source_variables).get(t0))
-        for i, agent in enumerate(system.agents):
-            slaves[agent.controller].block(["degree"]).set(t0, np.array([system.adjacency[i].sum()]))
+    def write(self, path: Path) -> Path:
+        return atomic_write_text(path, "\n".join(self.lines) + ("\n" if self.lines else ""))
 
-    def initialize(self, scenario: Scenario, run_dir: Path | None) -> None:
-        """:meth:`start`, check every initial error against the funnel, initialize the controllers."""
-        self.start(scenario, run_dir)
-        t0 = scenario.start_time
-        for i, agent in enumerate(self.system.agents):
-            self._check_initial_funnel(i, agent, t0)
-        for agent in self.system.agents:
-            try:
-                self.slaves[agent.controller].exit_initialization(t0)
-            except SimulationError as err:
-                raise InputError(f"{agent.controller}: initialization failed (check controller.parameters): {err}") from None
 
-    def _check_initial_funnel(self, i, agent, t0) -> None:
-        """|e1(t0)| < beta_0 per DOF, named by scenario field (the funnel at t0 <= beta_0; the
-        controller itself checks beta(t0) when it initializes)."""
-        ctrl = self.slaves[agent.controller]
-        if "beta_0[1]" not in ctrl.variables:
-            return
-        beta_0 = np.array([ctrl.get(f"beta_0[{j + 1}]", t0) for j in range(6)])
-        eta = ctrl.block(vector("eta")).values  # as just set from the plant
-        eta_d = ctrl.block(vector("eta_d") + vector("eta_d_dot")).values[:6]
-        e1 = eta - eta_d - agent.offset
-        outside = np.flatnonzero(~(np.abs(e1) < beta_0))
-        if outside.size:
-            j = int(outside[0])
-            raise InputError(
-                f"agents[{i}].eta0: the initial error of {agent.name} in DOF {j + 1} is |e1| = {abs(e1[j]):.6g}, not "
-                f"strictly inside the funnel beta_0[{j + 1}] = {beta_0[j]:.6g} (e1 = eta0 - eta_d(t0) - offset); start "
-                "the vehicle closer to its slot or raise controller.parameters.beta_0"
-            )
-
-    def controller_values(self, name: str, t: float) -> np.ndarray:
-        return np.array([self.slaves[a.controller].get(name, t) if name in self.slaves[a.controller].variables else math.nan
-                         for a in self.system.agents])
+def _execute(execution: Execution, run_dir: Path, steps: int, every: int, columns, check, observers, progress, stop):
+    """Initialize (failures are bad input), record, run; returns ``(outcome, results path)``."""
+    recorder = outcome = None
+    try:
+        try:  # everything before the first step: a failure here is bad input
+            execution.initialize(check)
+            for observer in observers(execution):
+                execution.add_observer(observer)
+            recorder = Recorder(run_dir / "results.csv", execution, columns(execution), every)
+            execution.add_observer(recorder)
+        except SimulationError as err:
+            raise InputError(f"initialization failed: {err}") from None
+        outcome = execution.run(steps, progress, stop)
+    finally:
+        consistent = outcome is not None and not outcome.mid_step
+        results = recorder.close(consistent) if recorder is not None else None
+    return outcome, results
 
 
 def run_scenario(scenario: Scenario | str | Path, out_dir: str | Path | None = None, stop_time: float | None = None,
-                 progress=None, log=None, build_dir: Path = DEFAULT_BUILD_DIR) -> Result:
+                 progress=None, log=None, build_dir: Path = DEFAULT_BUILD_DIR, stop=None) -> Result:
     """Run a scenario; returns a :class:`Result` (also when the simulation fails).
 
-    Raises :class:`~orchestrator.scenario.ScenarioError` or :class:`InputError` for bad
+    ``stop()`` is asked between steps (a Ctrl-C flag). Raises
+    :class:`~orchestrator.formation.scenario.ScenarioError` or :class:`InputError` for bad
     input found before the first step.
     """
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
     if stop_time is not None:
         scenario = scenario.with_stop_time(stop_time)
-    fmus, descriptions, system = prepare(scenario, build_dir, log)
-    run_dir = Path(out_dir) if out_dir is not None else default_run_dir(scenario)
+    run_dir = Path(out_dir) if out_dir is not None else default_run_dir(scenario.name)
+    form = prepare(scenario, build_dir, log, run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    fmu_log = []
-
-    def on_fmu_log(instance, status, text):
-        fmu_log.append(f"[{status}] {instance}: {text}")
-        if log is not None and status != "OK":
-            log(f"[{status}] {instance}: {text}")
-
-    session = recorder = outcome = None
+    fmu_log = FmuLog(log)
+    monitors, figures = [], {"switch_time": None, "funnel_violations": None}
     try:
-        try:  # everything before the first step: a failure here is bad input
-            session = Session(system, descriptions, on_fmu_log)
-            session.initialize(scenario, run_dir)
-            t_f = session.controller_values("t_f", scenario.start_time)
-            t_b = session.controller_values("t_b", scenario.start_time)
-            monitor = TrackingMonitor(system, session.slaves, np.nan_to_num(t_f, nan=math.inf),
-                                      np.nan_to_num(t_b, nan=math.inf))
-            recorder = Recorder(run_dir / "results.csv", system, session.slaves, scenario.output_every)
-            execution = Execution(system, session.slaves, scenario.start_time, scenario.step_size, scenario.algorithm,
-                                  scenario.exchange_every, [recorder, monitor])
-        except SimulationError as err:
-            raise InputError(f"initialization failed: {err}") from None
-        outcome = execution.run(scenario.steps, progress)
-        switch, violations = _best_effort(session, "switch_time", outcome), _best_effort(session, "funnel_violations", outcome)
+        with Execution(form.structure, form.algorithm(), form.fmu_descriptions, fmu_log) as execution:
+            def observers(ex):
+                monitors.append(form.monitor(ex))
+                return monitors
+
+            outcome, results = _execute(execution, run_dir, scenario.steps, scenario.output_every, form.recorded,
+                                        form.check_initial_funnel, observers, progress, stop)
+            figures = form.end_figures(execution)
     finally:
-        consistent = outcome is not None and not outcome.mid_step
-        results = recorder.close(consistent) if recorder is not None else None
-        if session is not None:
-            session.close()
-        atomic_write_text(run_dir / "fmu.log", "\n".join(fmu_log) + ("\n" if fmu_log else ""))
-    summary = summarize(scenario, system, fmus, outcome, monitor, switch, violations)
+        fmu_log.write(run_dir / "fmu.log")
+    summary = summarize(form, outcome, monitors[0], figures)
     atomic_write_text(run_dir / "summary.json", json.dumps(summary, indent=2))
     files = {"results": results, "summary": run_dir / "summary.json", "log": run_dir / "fmu.log"}
-    experience = sorted((run_dir / "experience").glob("*.json")) if (run_dir / "experience").is_dir() else []
-    files["experience"] = experience
+    experience = run_dir / "experience"
+    files["experience"] = sorted(experience.glob("*.json")) if experience.is_dir() else []
     return Result(run_dir, summary, outcome, EXIT_OK if outcome.completed else EXIT_FAILED, files)
 
 
-def _best_effort(session: Session, name: str, outcome: Outcome):
-    """A controller output after the run; None if a failed FMU no longer answers."""
+def run_system(path: str | Path, out_dir: str | Path | None = None, stop_time: float | None = None,
+               step_size: float | None = None, algorithm: str = "jacobi", output_interval: float | None = None,
+               progress=None, log=None, stop=None) -> Result:
+    """Run an OSP-IS system structure (a file or a folder holding ``OspSystemStructure.xml``).
+
+    The step is the file's ``BaseStepSize`` unless ``step_size`` is given; the stop time is
+    the file's ``EndTime`` unless ``stop_time`` is given (one of them is needed). Records
+    every output except members of variable groups (bulk signals such as network weights).
+    Raises :class:`~orchestrator.master.osp.OspError` for a bad file.
+    """
+    from .master.osp import OspError, read_osp
+
+    system = read_osp(path)
+    h = step_size if step_size is not None else system.step_size
+    stop_at = stop_time if stop_time is not None else system.end_time
+    if h is None or not h > 0:
+        raise OspError(f"{system.source}: BaseStepSize: the file gives no step size; pass --step-size")
+    if stop_at is None or not stop_at > system.start_time:
+        raise OspError(f"{system.source}: EndTime: give a stop time after StartTime = {system.start_time:g} s "
+                       "(--stop-time)")
+    steps = _whole(stop_at - system.start_time, h, "--stop-time")
+    every = _whole(output_interval, h, "--output-interval") if output_interval is not None else 1
+    from .master.algorithm import FixedStepAlgorithm
+
+    run_dir = Path(out_dir) if out_dir is not None else default_run_dir(system.source.parent.name or "system")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    fmu_log = FmuLog(log)
     try:
-        return session.controller_values(name, outcome.time)
-    except SimulationError:
-        return None
+        with Execution(system.structure, FixedStepAlgorithm(h, algorithm, system.start_time), None, fmu_log) as ex:
+            outcome, results = _execute(ex, run_dir, steps, every, lambda e: all_outputs(e, system.grouped), None,
+                                        lambda e: (), progress, stop)
+    finally:
+        fmu_log.write(run_dir / "fmu.log")
+    summary = {"system": {"source": str(system.source), "simulators": [s.name for s in system.structure.simulators],
+                          "functions": [f.name for f in system.structure.functions]},
+               **_outcome_fields(outcome, steps, system.start_time), "algorithm": algorithm, "step_size": h,
+               "fmus": {str(p): _sha256(p) for p in sorted({s.fmu for s in system.structure.simulators})},
+               "versions": versions()}
+    atomic_write_text(run_dir / "summary.json", json.dumps(summary, indent=2))
+    files = {"results": results, "summary": run_dir / "summary.json", "log": run_dir / "fmu.log"}
+    return Result(run_dir, summary, outcome, EXIT_OK if outcome.completed else EXIT_FAILED, files)
+
+
+def _whole(span: float, h: float, flag: str) -> int:
+    n = span / h
+    if abs(n - round(n)) > 1e-9 * max(1.0, n) or round(n) < 1:
+        raise InputError(f"{flag}: {span:g} s is not a whole number of steps of {h:g} s")
+    return round(n)
 
 
 def _finite(value: float) -> float | None:
     return float(value) if math.isfinite(value) else None  # JSON has no infinity
 
 
-def summarize(scenario: Scenario, system: SystemStructure, fmus: dict, outcome: Outcome, monitor: TrackingMonitor,
-              switch, violations) -> dict:
+def _outcome_fields(outcome: Outcome, steps_planned: int, start_time: float) -> dict:
+    return {
+        "complete": outcome.completed,
+        "error": outcome.error,
+        "interrupted": outcome.interrupted,
+        "steps": outcome.steps,
+        "steps_planned": steps_planned,
+        "time_reached": outcome.time,
+        "wall_time": outcome.wall_time,
+        "real_time_factor": (outcome.time - start_time) / outcome.wall_time if outcome.wall_time > 0 else None,
+    }
+
+
+def summarize(form: Formation, outcome: Outcome, monitor, figures: dict) -> dict:
+    scenario = form.scenario
+    switch, violations = figures["switch_time"], figures["funnel_violations"]
     agents = {}
-    for i, agent in enumerate(system.agents):
+    for i, agent in enumerate(form.agents):
         agents[agent.name] = {
             "offset": agent.offset.tolist(),
             "max_abs_error": monitor.max_all[i].tolist(),
@@ -250,19 +239,12 @@ def summarize(scenario: Scenario, system: SystemStructure, fmus: dict, outcome: 
         }
     return {
         "scenario": {"name": scenario.name, "source": str(scenario.source) if scenario.source else None, "hash": scenario.hash},
-        "complete": outcome.completed,
-        "error": outcome.error,
-        "interrupted": outcome.interrupted,
-        "steps": outcome.steps,
-        "steps_planned": scenario.steps,
-        "time_reached": outcome.time,
-        "wall_time": outcome.wall_time,
-        "real_time_factor": (outcome.time - scenario.start_time) / outcome.wall_time if outcome.wall_time > 0 else None,
+        **_outcome_fields(outcome, scenario.steps, scenario.start_time),
         "algorithm": scenario.algorithm,
         "step_size": scenario.step_size,
         "exchange_period": scenario.exchange_period,
         "agents": agents,
-        "fmus": {role: {"path": str(path), "sha256": _sha256(path)} for role, path in fmus.items()},
+        "fmus": {role: {"path": str(path), "sha256": _sha256(path)} for role, path in form.fmus.items()},
         "versions": versions(),
         "units": "errors in m (DOF 1-3) and rad (DOF 4-6); times in s",
     }

@@ -17,7 +17,7 @@ from fmpy.fmi2 import (
     fmi2CallbackLoggerTYPE,
 )
 
-from orchestrator.build import DEFAULT_BUILD_DIR, build_all
+from orchestrator.tooling.build import DEFAULT_BUILD_DIR, build_all
 
 ROOT = Path(__file__).resolve().parents[1]
 

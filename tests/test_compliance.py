@@ -17,8 +17,8 @@ from fmpy.validation import validate_fmu
 from numpy.testing import assert_allclose
 
 from conftest import ROOT, FmuInstance
-from orchestrator.build import FMUS
-from orchestrator.fmu_docs import DOCS, page
+from orchestrator.tooling.build import FMUS
+from orchestrator.tooling.fmu_docs import DOCS, page
 
 sys.path.insert(0, str(ROOT / "tests" / "cross_check"))
 from generate import BANDS, START_VALUES  # noqa: E402

@@ -8,7 +8,7 @@ import tomlw
 from numpy.testing import assert_allclose
 
 from conftest import ROOT
-from orchestrator.direct import run_direct
+from orchestrator.formation.direct import run_direct
 from orchestrator.runner import run_scenario
 
 pytestmark = pytest.mark.scenario

@@ -11,7 +11,7 @@ from numpy.testing import assert_allclose
 from auh_formation.plant import PlantModel
 from auh_formation.trajectories import paper_orbit
 from auh_formation.vehicles import vehicle
-from orchestrator.build import FMUS, build_all
+from orchestrator.tooling.build import FMUS, build_all
 
 pytestmark = pytest.mark.fmu
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from orchestrator.graph import GraphError, adjacency_from_edges, check_adjacency, laplacian
+from orchestrator.formation.graph import GraphError, adjacency_from_edges, check_adjacency, laplacian
 
 NAMES = ["auh1", "auh2", "auh3", "auh4"]
 PAPER_EDGES = [["auh1", "auh2"], ["auh1", "auh3"], ["auh2", "auh4"], ["auh3", "auh4"]]

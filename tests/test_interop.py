@@ -19,11 +19,11 @@ from auh_formation.plant import PlantModel
 from auh_formation.vehicles import vehicle
 from conftest import ROOT
 from orchestrator.cli import main
-from orchestrator.direct import run_direct
-from orchestrator.export import export_scenario
-from orchestrator.hosts import ecos_executable, libpython, load_tbb, python_host_environment
+from orchestrator.formation.direct import run_direct
+from orchestrator.outputs.export import export_scenario
+from orchestrator.tooling.hosts import ecos_executable, libpython, load_tbb, python_host_environment
 from orchestrator.runner import run_scenario
-from orchestrator.scenario import load_scenario, parse_scenario
+from orchestrator.formation.scenario import load_scenario, parse_scenario
 
 pytestmark = pytest.mark.scenario
 ONE_PAIR = ROOT / "scenarios" / "one_pair.toml"

@@ -11,9 +11,9 @@ from auh_formation.errors import ParameterError
 from auh_formation.rbf import NetworkShape, RBFNetwork
 from auh_formation.trajectories import paper_orbit
 from conftest import ROOT
-from orchestrator.build import build_specs, controller_spec
-from orchestrator.direct import run_direct
-from orchestrator.scenario import ScenarioError, parse_scenario
+from orchestrator.tooling.build import build_specs, controller_spec
+from orchestrator.formation.direct import run_direct
+from orchestrator.formation.scenario import ScenarioError, parse_scenario
 
 LEARNING = ROOT / "scenarios" / "learning_lozenge.toml"
 

@@ -11,8 +11,9 @@ import tomlw
 
 from conftest import ROOT
 from orchestrator.cli import main
-from orchestrator.runner import read_table, run_scenario
-from orchestrator.scenario import load_scenario, parse_scenario
+from orchestrator.master.recorder import read_table
+from orchestrator.runner import run_scenario
+from orchestrator.formation.scenario import load_scenario, parse_scenario
 
 pytestmark = pytest.mark.scenario
 PAPER = ROOT / "scenarios" / "paper_lozenge.toml"

@@ -7,7 +7,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from auh_formation.trajectories import Orbit, TableTrajectory, TrajectoryError, paper_orbit, waypoint_table
-from orchestrator.build import FMU_SOURCES
+from orchestrator.tooling.build import FMU_SOURCES
 
 SURVEY = FMU_SOURCES / "leader" / "resources" / "lawnmower_survey.csv"
 

@@ -11,7 +11,7 @@ import numpy as np
 from pythonfmu.enums import Fmi2Status
 
 from auh_formation import __version__
-from auh_formation.controller import PARAMETER_INFO, ControllerParameters, controller_from_parameters
+from auh_formation.controller import MODE_ADAPTIVE, PARAMETER_INFO, ControllerParameters, controller_from_parameters
 from auh_formation.controller import FormationController as ControllerCore
 from auh_formation.fmi_ports import (
     ACCELERATION_UNITS,
@@ -87,6 +87,8 @@ class FormationController(PortSlave):
         ports.scalar("funnel_violation", False, OUTPUT, None, "|e1| >= beta in some DOF during the last step")
         ports.scalar("funnel_violations", 0, OUTPUT, None, "steps with a funnel violation so far")
         ports.scalar("switch_time", -1.0, OUTPUT, "s", "time of the switch to experience (-1 before)")
+        ports.scalar("broadcasts", 0, OUTPUT, None,
+                     "times the W_hat outputs took new values (1 at initialization); a master transfers W_hat only when it moves")
         self.core = None
         self._stale = False
 
@@ -133,6 +135,8 @@ class FormationController(PortSlave):
 
     def _publish(self):
         core = self.core
+        if core.mode == MODE_ADAPTIVE or core.mode != self.mode or self.broadcasts == 0:
+            self.broadcasts += 1  # the weights moved (adaptive step), switched to W_bar, or are published first
         self.mode = core.mode
         self.funnel_violation = bool(core.violated.any())
         self.funnel_violations = core.violations

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .runner import read_table
+from ..master.recorder import read_table
 
 DOF_LABELS = ["x (m)", "y (m)", "z (m)", "phi (rad)", "theta (rad)", "psi (rad)"]
 

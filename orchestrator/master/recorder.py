@@ -12,39 +12,51 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from .slave import Slave
-from .system import SystemStructure, vector
+import numpy as np
 
-#: Variables recorded per role, if the FMU has them (vectors expand to [1..6]).
-RECORDED = {
-    "leader": ["eta_d", "eta_d_dot"],
-    "plant": ["eta", "nu", "eta_dot", "F", "tau_d", "a_d"],
-    "controller": ["tau", "e1", "beta", "z1", "z2", "x2_hat", "d_hat", "F_hat", "mode", "funnel_violations"],
-}
+from .execution import Execution
+
+
+def all_outputs(execution: Execution, exclude=frozenset()) -> list[tuple[str, list[str]]]:
+    """Every Real and Integer output of every simulator, in modelDescription order, but
+    the variables in ``exclude`` (``{(simulator, variable)}``)."""
+    out = []
+    for name, slave in execution.slaves.items():
+        names = [v.name for v in slave.variables.values() if v.causality == "output" and v.type in ("Real", "Integer")
+                 and (name, v.name) not in exclude]
+        if names:
+            out.append((name, names))
+    return out
 
 
 class Recorder:
-    """Observer writing the chosen outputs every ``every`` steps."""
+    """Observer writing the chosen outputs every ``every`` steps.
 
-    def __init__(self, path: Path, system: SystemStructure, slaves: dict[str, Slave], every: int):
+    Parameters
+    ----------
+    path : Path
+        The results table (``.csv``).
+    execution : Execution
+        An initialized execution.
+    columns : list of (simulator, [variable, ...])
+        What to record; Real and Integer variables.
+    every : int
+        Output interval in steps.
+    """
+
+    def __init__(self, path: Path, execution: Execution, columns, every: int):
         self.path = Path(path)
         self.partial = self.path.with_name(self.path.name + ".partial")
         self.every = every
         self.real_blocks, self.integers = [], []
         integer_columns = []
-        for inst in system.instances:
-            slave = slaves[inst.name]
-            reals = []
-            for name in RECORDED[inst.role]:
-                names = [n for n in (vector(name) if f"{name}[1]" in slave.variables else [name]) if n in slave.variables]
-                if not names:
-                    continue
-                kind = slave.variables[names[0]].type
-                if kind == "Real":
-                    reals += names
-                elif kind == "Integer":
-                    self.integers += [slave.integer_reader(n) for n in names]
-                    integer_columns += [f"{inst.name}.{n}" for n in names]
+        for simulator, names in columns:
+            slave = execution.slaves[simulator]
+            reals = [n for n in names if slave.variables[n].type == "Real"]
+            for n in names:
+                if slave.variables[n].type == "Integer":
+                    self.integers.append(slave.integer_reader(n))
+                    integer_columns.append(f"{simulator}.{n}")
             if reals:
                 self.real_blocks.append(slave.block(reals))
         self.columns = ["time"] + [f"{b.slave.name}.{n}" for b in self.real_blocks for n in b.names] + integer_columns
@@ -84,3 +96,11 @@ class Recorder:
         self.file.close()
         os.replace(self.partial, self.path)
         return self.path
+
+
+def read_table(path: Path) -> dict[str, np.ndarray]:
+    """A results table as ``{column: array}``."""
+    with open(path) as f:
+        header = f.readline().strip().split(",")
+    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    return {name: data[:, i] for i, name in enumerate(header)}

@@ -26,10 +26,10 @@ import numpy as np
 
 from auh_formation.files import atomic_write_text
 
-from .build import REPO
+from ..tooling.build import REPO
 from .plots import DOF_LABELS, _pyplot, _save, dof_axes, finish, formation_paths, tracking_error
-from .runner import run_scenario, versions
-from .scenario import parse_scenario
+from ..runner import run_scenario, versions
+from ..formation.scenario import parse_scenario
 
 SCENARIOS = REPO / "scenarios"
 PAPER_TIMES = {"adaptive": 97.62, "experience": 83.67}
@@ -306,7 +306,7 @@ def build_report(out_dir: str | Path, quick: bool = False, log=print) -> Path:
 
     # -- Table 3 -------------------------------------------------------------------
     log("report: Table 3")
-    from .direct import run_direct
+    from ..formation.direct import run_direct
 
     experience_dir = paper.run_dir / "experience"
     table3 = {}

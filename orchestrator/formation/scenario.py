@@ -3,7 +3,7 @@
 See ``docs/scenarios.md`` for the format and ``scenarios/paper_lozenge.toml`` for an
 example. :func:`load_scenario` validates everything that can be checked without the
 FMUs and raises :class:`ScenarioError` naming the offending field; the checks that need
-the FMUs' modelDescriptions (parameter names, ports) are in :mod:`orchestrator.system`.
+the FMUs' modelDescriptions (parameter names, ports) are in :mod:`orchestrator.formation.structure`.
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..tooling.build import DEFAULT_NODES
 from .graph import GraphError, adjacency_from_edges, check_adjacency
 
 ALGORITHMS = ("jacobi", "gauss-seidel")
@@ -60,6 +61,7 @@ class Scenario:
     leader_parameters: dict
     plant_parameters: dict
     controller_parameters: dict
+    learning_parameters: dict  # the [learning] table as controller parameters (learning, t_a, t_b)
     agents: list[Agent]
     adjacency: np.ndarray
     directed: bool
@@ -196,10 +198,10 @@ def parse_scenario(raw: dict, source: Path | None = None) -> Scenario:
             if not fmu.is_file():
                 raise fmus_table.error(role, f"no FMU at {fmu}; give the path of an .fmu file or \"builtin\"")
             fmus[role] = fmu
-    nodes = fmus_table.get("controller_nodes", float, 200.0)
+    nodes = fmus_table.get("controller_nodes", float, float(DEFAULT_NODES))
     if nodes != int(nodes) or nodes < 1:
         raise fmus_table.error("controller_nodes", f"must be a whole number >= 1, got {nodes:g}")
-    if nodes != 200 and fmus["controller"] is not None:
+    if nodes != DEFAULT_NODES and fmus["controller"] is not None:
         raise fmus_table.error("controller_nodes", "applies to the built-in controller only (a user FMU fixes its own size)")
     fmus_table.finish()
 
@@ -211,18 +213,19 @@ def parse_scenario(raw: dict, source: Path | None = None) -> Scenario:
 
     learning = top.table("learning")
     controller = sections["controller"]
+    learned = {}  # [learning] as controller parameters (formation.structure applies them)
     mode = learning.get("mode", str)
     if mode is not None:
         if mode not in LEARNING_MODES:
             raise learning.error("mode", f"{mode!r} is not one of {', '.join(LEARNING_MODES)}")
-        controller["learning"] = mode
+        learned["learning"] = mode
     window = learning.get("window", list)
     if window is not None:
         if len(window) != 2 or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in window):
             raise learning.error("window", f"expected [t_a, t_b] in s, got {window!r}")
         if not 0 <= window[0] < window[1]:
             raise learning.error("window", f"needs 0 <= t_a < t_b, got {window!r}")
-        controller["t_a"], controller["t_b"] = float(window[0]), float(window[1])
+        learned["t_a"], learned["t_b"] = float(window[0]), float(window[1])
     shared_experience = learning.get("experience_file", str)
     learning.finish()
 
@@ -253,7 +256,7 @@ def parse_scenario(raw: dict, source: Path | None = None) -> Scenario:
         if abs(agents[-1].eta0[4]) >= math.pi / 2:
             raise a.error("eta0", "the initial pitch eta0[5] must be within (-pi/2, pi/2)")
     names = [a.name for a in agents]
-    if controller.get("learning") == "experience" or any(
+    if {**controller, **learned}.get("learning") == "experience" or any(
         a.controller_parameters.get("learning") == "experience" for a in agents
     ):
         missing = [a.name for a in agents if a.experience_file is None]
@@ -301,6 +304,7 @@ def parse_scenario(raw: dict, source: Path | None = None) -> Scenario:
         leader_parameters=sections["leader"],
         plant_parameters=sections["plant"],
         controller_parameters=controller,
+        learning_parameters=learned,
         agents=agents,
         adjacency=A,
         directed=kind == "directed",

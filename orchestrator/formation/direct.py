@@ -5,6 +5,10 @@
 modelDescription defaults plus the scenario's overrides, mapped by the same factories the
 FMU adapters use), the same stepping order and weight exchange. It is the reference for
 the FMI overhead (benchmarks/) and for the co-simulation's numbers (tests/test_direct.py).
+
+No FMU is built: the parameter values are the initial values of the same system structure
+(:func:`orchestrator.formation.structure.formation`), checked against modelDescriptions
+read from the slave scripts themselves (:func:`orchestrator.tooling.build.source_model_description`).
 """
 
 from __future__ import annotations
@@ -20,10 +24,10 @@ from auh_formation.parameters import group
 from auh_formation.plant import plant_from_parameters
 from auh_formation.trajectories import trajectory_from_parameters
 
-from .build import FMU_SOURCES
-from .execution import ErrorMaxima
-from .runner import prepare
-from .scenario import Scenario, load_scenario
+from ..tooling.build import FMU_SOURCES, FMUS, controller_spec, source_model_description
+from .monitor import ErrorMaxima
+from .scenario import Scenario, ScenarioError, load_scenario
+from .structure import Formation, formation
 
 
 @dataclass
@@ -46,11 +50,22 @@ def defaults(md) -> dict:
     return out
 
 
+def direct_formation(scenario: Scenario) -> Formation:
+    """The scenario's formation over the built-in FMUs' modelDescriptions, read from the sources."""
+    custom = [role for role, path in scenario.fmus.items() if path is not None]
+    if custom:
+        raise ScenarioError(f"fmus.{custom[0]}: the run without FMI uses the built-in models only")
+    specs = {"leader": FMUS["leader"], "plant": FMUS["auh_plant"], "controller": controller_spec(scenario.controller_nodes)}
+    descriptions = {role: source_model_description(spec) for role, spec in specs.items()}
+    return formation(scenario, {role: FMU_SOURCES / spec.name for role, spec in specs.items()}, descriptions)
+
+
 def run_direct(scenario: Scenario | str, record: bool = False) -> DirectResult:
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
-    _, descriptions, system = prepare(scenario)
-    values = {inst.name: group({**defaults(descriptions[inst.role]), **inst.parameters}) for inst in system.instances}
+    system = direct_formation(scenario)
+    values = {s.name: group({**defaults(system.descriptions[system.roles[s.name]]), **s.initial_values})
+              for s in system.structure.simulators}
     t0, h = scenario.start_time, scenario.step_size
     leader = trajectory_from_parameters(values["leader"], FMU_SOURCES / "leader" / "resources")
     plants, x, controllers = [], [], []

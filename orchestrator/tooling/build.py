@@ -31,7 +31,7 @@ import auh_formation
 from auh_formation.files import atomic_write_text
 from auh_formation.fmi_ports import UNITS
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 FMU_SOURCES = REPO / "fmus"
 CORE_PACKAGE = Path(auh_formation.__file__).resolve().parent
 DEFAULT_BUILD_DIR = Path(os.environ.get("AUH_FORMATION_BUILD_DIR", REPO / "build" / "fmus"))
@@ -201,6 +201,41 @@ def build_fmu(spec: FmuSpec, target: Path) -> Path:
         _complete_model_description(raw, tmp_target)
         os.replace(tmp_target, target)
     return target
+
+
+_SOURCE_DESCRIPTIONS: dict[str, object] = {}
+
+
+def source_model_description(spec: FmuSpec):
+    """The (completed) modelDescription of ``spec``'s FMU, read from its slave script without building.
+
+    The slave class is instantiated in this process under a private module name (never the
+    FMU's own, which pythonfmu imports when the FMU loads) and its ``to_xml`` is completed
+    exactly as the build does, so the variables and start values equal the built FMU's.
+    """
+    if spec.tag in _SOURCE_DESCRIPTIONS:
+        return _SOURCE_DESCRIPTIONS[spec.tag]
+    import importlib.util
+
+    from fmpy import read_model_description
+    from pythonfmu import Fmi2Slave
+
+    script = spec.folder / spec.script
+    loader = importlib.util.spec_from_file_location(f"_auh_source_{spec.tag}", script)
+    module = importlib.util.module_from_spec(loader)
+    loader.loader.exec_module(module)
+    classes = [c for c in vars(module).values()
+               if isinstance(c, type) and issubclass(c, Fmi2Slave) and c.__module__ == module.__name__]
+    if len(classes) != 1:
+        raise BuildError(f"{script}: expected one slave class, found {len(classes)}")
+    kwargs = {"nodes": spec.nodes} if spec.nodes is not None else {}
+    slave = classes[0](instance_name=spec.tag, resources=str(spec.folder / "resources"), **kwargs)
+    xml = complete_model_description(ET.tostring(slave.to_xml()))
+    with tempfile.TemporaryDirectory(prefix="auh_md_") as tmp:
+        path = Path(tmp) / "modelDescription.xml"
+        path.write_bytes(xml)
+        _SOURCE_DESCRIPTIONS[spec.tag] = read_model_description(str(path))
+    return _SOURCE_DESCRIPTIONS[spec.tag]
 
 
 def complete_model_description(xml: bytes) -> bytes:

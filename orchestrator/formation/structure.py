@@ -1,0 +1,303 @@
+"""The formation as a system structure: the only module that knows what the FMUs are.
+
+:func:`formation` turns a :class:`~orchestrator.formation.scenario.Scenario` into a generic
+:class:`~orchestrator.master.structure.SystemStructure` with simulators ``leader``,
+``<agent>_plant`` and ``<agent>_controller`` (parameters, initial values including
+``eta_star``, ``experience_out`` and ``degree``), the connections
+
+    leader.eta_d, leader.eta_d_dot -> <agent>_controller.eta_d, .eta_d_dot
+    <agent>_plant.eta              -> <agent>_controller.eta
+    <agent>_controller.tau         -> <agent>_plant.tau
+
+and the weight exchange as one function: an
+:class:`~orchestrator.master.functions.AdjacencySum` ``W_sum_i = sum_k a_ik W_hat_k`` over
+the graph, fed by every controller's ``W_hat`` (gated by its ``broadcasts`` counter when the
+FMU has one) and feeding every controller's ``W_sum``. The FMUs never see the graph.
+
+The :class:`Formation` it returns also answers what the generic master must not know:
+the Gauss-Seidel order, which outputs to record, the tracking monitor, the initial-funnel
+check, and the controllers' end-of-run figures. Parameter overrides are checked against
+each FMU's modelDescription here, so a typo fails before anything runs.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..master.algorithm import FixedStepAlgorithm
+from ..master.functions import AdjacencySum
+from ..master.structure import Connection, FunctionInput, FunctionOutput, Simulator, SystemStructure
+from .monitor import TrackingMonitor
+from .scenario import Scenario, ScenarioError
+
+DOF = 6
+EXCHANGE = "weight_exchange"
+
+#: Ports every FMU of a role must have (name, causality, size); size 0 = a scalar.
+REQUIRED_PORTS = {
+    "leader": [("eta_d", "output", DOF), ("eta_d_dot", "output", DOF)],
+    "plant": [("tau", "input", DOF), ("eta", "output", DOF), ("eta0", "parameter", DOF), ("nu0", "parameter", DOF)],
+    "controller": [
+        ("eta", "input", DOF),
+        ("eta_d", "input", DOF),
+        ("eta_d_dot", "input", DOF),
+        ("degree", "input", 0),
+        ("tau", "output", DOF),
+        ("eta_star", "parameter", DOF),
+        ("experience_file", "parameter", 0),
+        ("experience_out", "parameter", 0),
+    ],
+}
+
+#: Variables recorded per role, if the FMU has them (vectors expand to [1..6]).
+RECORDED = {
+    "leader": ["eta_d", "eta_d_dot"],
+    "plant": ["eta", "nu", "eta_dot", "F", "tau_d", "a_d"],
+    "controller": ["tau", "e1", "beta", "z1", "z2", "x2_hat", "d_hat", "F_hat", "mode", "funnel_violations"],
+}
+
+#: Integer output of a controller counting the changes of its W_hat outputs (gates the exchange).
+REVISION = "broadcasts"
+
+
+def vector(name: str, n: int = DOF) -> list[str]:
+    return [f"{name}[{i + 1}]" for i in range(n)]
+
+
+def weight_ports(nodes: int) -> tuple[list[str], list[str]]:
+    """Names of the weight outputs and neighbour-sum inputs (``W_hat[j,k]``, ``W_sum[j,k]``)."""
+    idx = [f"{j + 1},{k + 1}" for j in range(DOF) for k in range(nodes)]
+    return [f"W_hat[{i}]" for i in idx], [f"W_sum[{i}]" for i in idx]
+
+
+@dataclass
+class AgentInstances:
+    name: str
+    plant: str
+    controller: str
+    offset: np.ndarray
+
+
+@dataclass
+class Formation:
+    """A scenario's system structure and the formation knowledge around it."""
+
+    scenario: Scenario
+    structure: SystemStructure
+    agents: list[AgentInstances]
+    adjacency: np.ndarray
+    nodes: int  # RBF nodes per sub-network (0 if the controllers have no weight ports)
+    roles: dict[str, str]  # simulator -> leader | plant | controller
+    fmus: dict[str, Path]  # role -> FMU
+    descriptions: dict[str, object]  # role -> ModelDescription
+
+    def simulators(self, role: str) -> list[Simulator]:
+        return [s for s in self.structure.simulators if self.roles[s.name] == role]
+
+    @property
+    def fmu_descriptions(self) -> dict[Path, object]:
+        return {self.fmus[role]: md for role, md in self.descriptions.items()}
+
+    def algorithm(self) -> FixedStepAlgorithm:
+        """The scenario's algorithm; Gauss-Seidel steps each controller, then its plant, then the leader."""
+        s = self.scenario
+        return FixedStepAlgorithm(s.step_size, s.algorithm, s.start_time, [x.name for x in self.structure.simulators])
+
+    def recorded(self, execution) -> list[tuple[str, list[str]]]:
+        """The recorder's columns: :data:`RECORDED` per role, leader first, then each agent's plant and controller."""
+        columns = []
+        for name in ["leader"] + [n for a in self.agents for n in (a.plant, a.controller)]:
+            slave = execution.slaves[name]
+            names = []
+            for base in RECORDED[self.roles[name]]:
+                names += [n for n in (vector(base) if f"{base}[1]" in slave.variables else [base]) if n in slave.variables]
+            columns.append((name, names))
+        return columns
+
+    def monitor(self, execution) -> TrackingMonitor:
+        """The tracking monitor over the plants' ``eta`` and the leader's ``eta_d``, with each controller's
+        ``t_f`` and ``t_b`` (infinite if the FMU has none)."""
+        t_f = np.nan_to_num(self.controller_values(execution, "t_f"), nan=math.inf)
+        t_b = np.nan_to_num(self.controller_values(execution, "t_b"), nan=math.inf)
+        plants = [execution.block(a.plant, vector("eta")) for a in self.agents]
+        # the block the controllers' connection reads too, so one fmi2GetReal serves both
+        leader = execution.block("leader", vector("eta_d") + vector("eta_d_dot"))
+        return TrackingMonitor(np.array([a.offset for a in self.agents]), t_f, t_b, plants, leader)
+
+    def controller_values(self, execution, name: str) -> np.ndarray:
+        """One scalar output of every controller (nan where the FMU has no such variable)."""
+        return np.array([execution.value(a.controller, name) if execution.has(a.controller, name) else math.nan
+                         for a in self.agents])
+
+    def check_initial_funnel(self, execution) -> None:
+        """|e1(t0)| < beta_0 per DOF, named by scenario field (the funnel at t0 <= beta_0; the
+        controller itself checks beta(t0) when it initializes). Runs in Initialization Mode."""
+        for i, agent in enumerate(self.agents):
+            if not execution.has(agent.controller, "beta_0[1]"):
+                continue
+            beta_0 = np.array([execution.value(agent.controller, f"beta_0[{j + 1}]") for j in range(DOF)])
+            eta = execution.block(agent.controller, vector("eta")).values  # as just set from the plant
+            eta_d = execution.block(agent.controller, vector("eta_d") + vector("eta_d_dot")).values[:DOF]
+            e1 = eta - eta_d - agent.offset
+            outside = np.flatnonzero(~(np.abs(e1) < beta_0))
+            if outside.size:
+                j = int(outside[0])
+                raise ScenarioError(
+                    f"agents[{i}].eta0: the initial error of {agent.name} in DOF {j + 1} is |e1| = {abs(e1[j]):.6g}, "
+                    f"not strictly inside the funnel beta_0[{j + 1}] = {beta_0[j]:.6g} (e1 = eta0 - eta_d(t0) - offset); "
+                    "start the vehicle closer to its slot or raise controller.parameters.beta_0"
+                )
+
+    def end_figures(self, execution) -> dict[str, np.ndarray | None]:
+        """``switch_time`` and ``funnel_violations`` per controller after a run (None if a failed FMU
+        no longer answers)."""
+        from ..master.slave import SimulationError
+
+        out = {}
+        for name in ("switch_time", "funnel_violations"):
+            try:
+                out[name] = self.controller_values(execution, name)
+            except SimulationError:
+                out[name] = None
+        return out
+
+
+def formation(scenario: Scenario, fmus: dict[str, Path], descriptions: dict, run_dir: Path | None = None) -> Formation:
+    """The formation of a scenario; ``descriptions`` maps role -> ModelDescription.
+
+    ``run_dir`` (if given) receives the controllers' experience files, ``experience/<agent>.json``.
+    """
+    for role, md in descriptions.items():
+        check_ports(role, fmus[role], md)
+    nodes = _weight_nodes(descriptions["controller"], fmus["controller"])
+    A = scenario.adjacency.copy()
+    leader = Simulator("leader", fmus["leader"], expand_parameters(descriptions["leader"], scenario.leader_parameters,
+                                                                   "leader.parameters"))
+    simulators, agents, connections = [], [], []
+    roles = {"leader": "leader"}
+    for i, agent in enumerate(scenario.agents):
+        plant, ctrl = f"{agent.name}_plant", f"{agent.name}_controller"
+        plant_values = {**scenario.plant_parameters, **agent.plant_parameters, "eta0": agent.eta0.tolist(),
+                        "nu0": agent.nu0.tolist()}
+        ctrl_values = {**scenario.controller_parameters, **scenario.learning_parameters, **agent.controller_parameters,
+                       "eta_star": agent.offset.tolist()}
+        if agent.experience_file is not None:
+            ctrl_values["experience_file"] = str(agent.experience_file)
+        if run_dir is not None:
+            ctrl_values["experience_out"] = str((Path(run_dir) / "experience" / f"{agent.name}.json").resolve())
+        ctrl_initial = expand_parameters(descriptions["controller"], ctrl_values,
+                                         f"controller.parameters / agents[{i}].controller_parameters")
+        ctrl_initial["degree"] = float(A[i].sum())
+        simulators += [
+            Simulator(ctrl, fmus["controller"], ctrl_initial),
+            Simulator(plant, fmus["plant"], expand_parameters(descriptions["plant"], plant_values,
+                                                              f"plant.parameters / agents[{i}].plant_parameters")),
+        ]
+        roles.update({plant: "plant", ctrl: "controller"})
+        connections += [
+            Connection("leader", tuple(vector("eta_d") + vector("eta_d_dot")), ctrl,
+                       tuple(vector("eta_d") + vector("eta_d_dot"))),
+            Connection(plant, tuple(vector("eta")), ctrl, tuple(vector("eta"))),
+            Connection(ctrl, tuple(vector("tau")), plant, tuple(vector("tau"))),
+        ]
+        agents.append(AgentInstances(agent.name, plant, ctrl, agent.offset.copy()))
+    structure = SystemStructure(simulators + [leader], connections)
+    if nodes:
+        _add_exchange(structure, agents, A, nodes, scenario.exchange_every, descriptions["controller"])
+    structure.check()
+    return Formation(scenario, structure, agents, A, nodes, roles, dict(fmus), dict(descriptions))
+
+
+def _add_exchange(structure: SystemStructure, agents, A: np.ndarray, nodes: int, period: int, md) -> None:
+    """The weight exchange as one :class:`AdjacencySum` function (see the module docstring)."""
+    out_names, in_names = weight_ports(nodes)
+    revision = REVISION if any(v.name == REVISION and v.causality == "output" for v in md.modelVariables) else None
+    structure.functions.append(AdjacencySum(EXCHANGE, A, DOF * nodes, period))
+    for k, agent in enumerate(agents):
+        structure.function_inputs.append(FunctionInput(agent.controller, tuple(out_names), EXCHANGE, f"in[{k}]", revision))
+        structure.function_outputs.append(FunctionOutput(EXCHANGE, f"out[{k}]", agent.controller, tuple(in_names)))
+
+
+def check_ports(role: str, fmu: Path, md) -> None:
+    """Raise :class:`ScenarioError` if an FMU lacks a port its role needs."""
+    if md.coSimulation is None:
+        raise ScenarioError(f"fmus.{role}: {fmu} is not a co-simulation FMU")
+    variables = {v.name: v for v in md.modelVariables}
+    missing = []
+    for name, causality, size in REQUIRED_PORTS[role]:
+        for var in vector(name, size) if size else [name]:
+            if var not in variables or variables[var].causality != causality:
+                missing.append(f"{var} ({causality})")
+    if missing:
+        raise ScenarioError(
+            f"fmus.{role}: {fmu} does not have the ports of a {role} FMU; missing: {', '.join(missing[:6])}"
+            + (f" and {len(missing) - 6} more" if len(missing) > 6 else "")
+        )
+
+
+def _weight_nodes(md, fmu: Path) -> int:
+    names = {v.name for v in md.modelVariables}
+    q = 0
+    while f"W_hat[1,{q + 1}]" in names:
+        q += 1
+    for j in range(1, DOF + 1):
+        for prefix in ("W_hat", "W_sum"):
+            if q and (f"{prefix}[{j},{q}]" not in names or f"{prefix}[{j},{q + 1}]" in names):
+                raise ScenarioError(f"fmus.controller: {fmu} has an incomplete {prefix}[j,k] block for j = {j}")
+    return q
+
+
+def expand_parameters(md, values: dict, where: str) -> dict:
+    """Map TOML parameter values to FMU variable names, checking names, causality and types.
+
+    A scalar given for a vector parameter is broadcast to all its elements; a nested
+    array gives a matrix ``name[i,j]``.
+    """
+    variables = {v.name: v for v in md.modelVariables}
+    out = {}
+    for key, value in values.items():
+        if key in variables:
+            targets = {key: value}
+        else:
+            elements = [n for n in variables if n.startswith(f"{key}[")]
+            if not elements:
+                close = difflib.get_close_matches(key, sorted({n.split("[")[0] for n in variables}), n=3, cutoff=0.5)
+                hint = f"; did you mean {', '.join(close)}?" if close else ""
+                raise ScenarioError(f"{where}: {key!r} is not a parameter of {md.modelName}{hint}")
+            targets = _expand_array(key, value, elements, where)
+        for name, v in targets.items():
+            var = variables[name]
+            if var.causality != "parameter":
+                raise ScenarioError(f"{where}: {name!r} of {md.modelName} has causality {var.causality}, only parameters can be set")
+            out[name] = _typed(var, v, where)
+    return out
+
+
+def _expand_array(key: str, value, elements: list[str], where: str) -> dict:
+    shape = np.array([[int(i) for i in n[len(key) + 1 : -1].split(",")] for n in elements]).max(axis=0)
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return {n: float(value) for n in elements}
+    if not isinstance(value, list):
+        raise ScenarioError(f"{where}: {key} takes {'x'.join(map(str, shape))} numbers (or one number to broadcast), got {value!r}")
+    array = np.array(value, dtype=object)
+    if array.shape != tuple(shape):
+        raise ScenarioError(f"{where}: {key} needs {'x'.join(map(str, shape))} numbers (or one to broadcast), got shape {array.shape}")
+    return {f"{key}[{','.join(str(i + 1) for i in idx)}]": float(array[idx]) for idx in np.ndindex(array.shape)}
+
+
+def _typed(var, value, where: str):
+    kind = var.type
+    if kind == "Real" and isinstance(value, (int, float)) and not isinstance(value, bool):
+        return float(value)
+    if kind == "Integer" and isinstance(value, int) and not isinstance(value, bool):
+        return value
+    if kind == "Boolean" and isinstance(value, bool):
+        return value
+    if kind == "String" and isinstance(value, str):
+        return value
+    raise ScenarioError(f"{where}: {var.name} is a {kind} parameter, got {value!r}")

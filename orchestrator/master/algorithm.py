@@ -1,0 +1,134 @@
+"""The fixed-step master algorithm: Jacobi or Gauss-Seidel over a system structure.
+
+Time is ``t_k = start + k h`` (no accumulated drift). Each macro step ``k``:
+
+1. **Functions** due at this step (``k % period == 0``) read their inputs (the outputs at
+   ``t_k``; a connection with a revision counter only when the counter moved), calculate,
+   and write the outputs that changed. Every function sees the outputs of the same instant.
+2. **Stepping**:
+
+   * ``jacobi``: every simulator reads its inputs (the outputs at ``t_k``), then all step;
+     a loop through two simulators has a one-step delay.
+   * ``gauss-seidel``: simulators step in the given order, each reading its inputs just
+     before it steps, so it sees the outputs at ``t_{k+1}`` of those before it.
+
+The algorithm knows connections and functions, never what the variables mean.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .slave import RealBlock, Slave
+from .structure import StructureError, SystemStructure
+
+METHODS = ("jacobi", "gauss-seidel")
+
+
+@dataclass
+class _Transfer:
+    source: RealBlock
+    target: RealBlock
+
+    def __call__(self, t: float) -> None:
+        self.target.set(t, self.source.get(t))
+
+
+class _FunctionInput:
+    """Simulator outputs -> a slice of a function port, optionally gated by a revision counter."""
+
+    def __init__(self, source: RealBlock, buffer: np.ndarray, port: str, revision):
+        self.source, self.buffer, self.port, self.revision = source, buffer, port, revision
+        self.seen = None
+
+    def __call__(self, t: float) -> bool:
+        """Copy if there is something new; True if the port changed."""
+        if self.revision is not None:
+            count = self.revision(t)
+            if count == self.seen:
+                return False
+            self.seen = count
+        self.buffer[:] = self.source.get(t)
+        return True
+
+
+class FixedStepAlgorithm:
+    """Jacobi or Gauss-Seidel stepping with a fixed macro step (see the module docstring).
+
+    Parameters
+    ----------
+    step_size : float
+        Macro step ``h`` (s).
+    method : str
+        ``"jacobi"`` or ``"gauss-seidel"``.
+    start_time : float
+        ``t_0`` (s).
+    order : list of str, optional
+        Gauss-Seidel stepping order (simulator names); default: the structure's order.
+    """
+
+    def __init__(self, step_size: float, method: str = "jacobi", start_time: float = 0.0, order=None):
+        if method not in METHODS:
+            raise ValueError(f"algorithm: {method!r} is not one of {', '.join(METHODS)}")
+        if not step_size > 0:
+            raise ValueError(f"step size must be positive, got {step_size}")
+        self.h, self.method, self.start = float(step_size), method, float(start_time)
+        self.order = list(order) if order is not None else None
+
+    def time(self, k: int) -> float:
+        return self.start + k * self.h
+
+    def setup(self, structure: SystemStructure, slaves: dict[str, Slave]) -> None:
+        """Resolve every connection to preallocated raw blocks."""
+        order = self.order or [s.name for s in structure.simulators]
+        if sorted(order) != sorted(slaves):
+            raise StructureError(f"algorithm order {order} must name every simulator once: {sorted(slaves)}")
+        self.order = order
+        self.slaves = slaves
+        self.incoming = {name: [] for name in slaves}
+        for c in structure.connections:
+            self.incoming[c.target].append(_Transfer(slaves[c.source].block(c.source_variables),
+                                                     slaves[c.target].block(c.target_variables)))
+        self.functions = []
+        for f in structure.functions:
+            inputs = [_FunctionInput(slaves[c.source].block(c.source_variables),
+                                     f.port(c.port)[c.offset:c.offset + len(c.source_variables)], c.port,
+                                     slaves[c.source].integer_reader(c.revision) if c.revision else None)
+                      for c in structure.function_inputs if c.function == f.name]
+            outputs = [(c.port, f.port(c.port)[c.offset:c.offset + len(c.target_variables)],
+                        slaves[c.target].block(c.target_variables))
+                       for c in structure.function_outputs if c.function == f.name]
+            gated = all(i.revision is not None for i in inputs)
+            self.functions.append((f, inputs, outputs, gated))
+
+    def initialize(self, t0: float) -> None:
+        """Propagate the connections once, in stepping order (all simulators in Initialization Mode)."""
+        for name in self.order:
+            for transfer in self.incoming[name]:
+                transfer(t0)
+
+    def step(self, k: int) -> None:
+        """Macro step ``k``: from ``t_k = start + k h`` to ``t_{k+1}``."""
+        t = self.start + k * self.h
+        for f, inputs, outputs, gated in self.functions:
+            if k % f.period:
+                continue
+            changed = {i.port for i in inputs if i(t)}
+            written = f.calculate(t, changed if gated else None)
+            for port, values, target in outputs:
+                if written is None or port in written:
+                    target.set(t, values)
+        slaves, incoming, h = self.slaves, self.incoming, self.h
+        if self.method == "gauss-seidel":
+            for name in self.order:
+                for transfer in incoming[name]:
+                    transfer(t)
+                slaves[name].do_step(t, h)
+        else:
+            for name in self.order:
+                for transfer in incoming[name]:
+                    transfer(t)
+            for name in self.order:
+                slaves[name].do_step(t, h)

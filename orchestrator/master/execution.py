@@ -1,0 +1,172 @@
+"""Execution: the life cycle of one co-simulation of a system structure.
+
+An :class:`Execution` is a context manager that owns the simulators' FMU instances::
+
+    with Execution(structure, FixedStepAlgorithm(0.01, "gauss-seidel")) as execution:
+        execution.initialize()
+        execution.add_observer(recorder)
+        outcome = execution.run(steps=1000)
+
+``initialize`` instantiates every FMU, sets the initial values, enters Initialization Mode,
+propagates the connections once (the FMUs' outputs are valid in Initialization Mode), lets
+an optional ``check`` look at the values, and leaves Initialization Mode. ``run`` steps the
+algorithm and calls each observer's ``observe(k, t)`` after every step (and at ``k = 0``);
+it never raises for an FMU failure, a Ctrl-C or a stop request, and its :class:`Outcome`
+says how far the run got. Leaving the ``with`` block frees every instance.
+"""
+
+from __future__ import annotations
+
+import time as wallclock
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from .algorithm import FixedStepAlgorithm
+from .slave import SimulationError, Slave, unpack
+from .structure import SystemStructure
+
+
+@dataclass
+class Outcome:
+    """How far a run got. ``mid_step``: stopped inside a step (instances disagree on the time)."""
+
+    completed: bool
+    steps: int  # completed macro steps
+    time: float  # simulated time reached (s)
+    wall_time: float  # s
+    error: str | None = None
+    interrupted: bool = False
+    mid_step: bool = False
+
+
+def read_descriptions(paths) -> dict[Path, object]:
+    """fmpy ModelDescription per FMU file; raises SimulationError naming an unreadable FMU."""
+    from fmpy import read_model_description
+
+    out = {}
+    for path in paths:
+        try:
+            out[Path(path)] = read_model_description(str(path))
+        except Exception as err:
+            raise SimulationError(f"{path} is not a readable FMU: {err}", str(path), float("nan")) from None
+    return out
+
+
+class Execution:
+    """Runs a :class:`SystemStructure` with an algorithm (see the module docstring).
+
+    Parameters
+    ----------
+    structure : SystemStructure
+    algorithm : FixedStepAlgorithm
+    descriptions : dict, optional
+        ModelDescription per FMU path (read from the FMUs if not given).
+    log : callable, optional
+        ``log(instance, status, message)`` for every FMU log message.
+    """
+
+    def __init__(self, structure: SystemStructure, algorithm: FixedStepAlgorithm, descriptions=None, log=None):
+        structure.check()
+        self.structure, self.algorithm, self.log = structure, algorithm, log
+        fmus = {Path(s.fmu) for s in structure.simulators}
+        given = {Path(k): v for k, v in (descriptions or {}).items()}
+        self.descriptions = {**read_descriptions(fmus - set(given)), **given}
+        self.slaves: dict[str, Slave] = {}
+        self.observers: list = []
+        self.initialized = False
+
+    # -- life cycle ------------------------------------------------------------
+    def __enter__(self) -> "Execution":
+        try:
+            folders = {path: unpack(path) for path in self.descriptions}
+            for s in self.structure.simulators:
+                path = Path(s.fmu)
+                self.slaves[s.name] = Slave(s.name, self.descriptions[path], folders[path], self.log)
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Free every instance (never raises)."""
+        for slave in self.slaves.values():
+            slave.close()
+
+    @property
+    def start_time(self) -> float:
+        return self.algorithm.start
+
+    def initialize(self, check: Callable[["Execution"], None] | None = None) -> None:
+        """Instantiate, set initial values, initialize (see the module docstring).
+
+        ``check(execution)`` runs in Initialization Mode after the connections have been
+        propagated, before any instance leaves it; it may raise to refuse the system.
+        """
+        t0 = self.start_time
+        for slave in self.slaves.values():
+            slave.instantiate()
+            slave.setup(t0)
+        for s in self.structure.simulators:
+            if s.initial_values:
+                self.slaves[s.name].set_parameters(dict(s.initial_values), t0)
+        for slave in self.slaves.values():
+            slave.enter_initialization(t0)
+        self.algorithm.setup(self.structure, self.slaves)
+        self.algorithm.initialize(t0)
+        if check is not None:
+            check(self)
+        for name in self.algorithm.order:
+            self.slaves[name].exit_initialization(t0)
+        self.initialized = True
+
+    def add_observer(self, observer) -> None:
+        """``observer.observe(k, t)`` is called after every completed step (and at k = 0)."""
+        self.observers.append(observer)
+
+    # -- values ----------------------------------------------------------------
+    def block(self, simulator: str, variables) -> "RealBlock":  # noqa: F821
+        """The raw Real block of these variables (shared, cached reads)."""
+        return self.slaves[simulator].block(list(variables))
+
+    def value(self, simulator: str, variable: str):
+        """One variable of any type (a plain FMI get, for occasional reads)."""
+        return self.slaves[simulator].get(variable, self.start_time)
+
+    def has(self, simulator: str, variable: str) -> bool:
+        return variable in self.slaves[simulator].variables
+
+    # -- running ---------------------------------------------------------------
+    def run(self, steps: int, progress=None, stop: Callable[[], bool] | None = None) -> Outcome:
+        """Run ``steps`` macro steps; never raises for FMU failures, Ctrl-C or ``stop()``.
+
+        ``stop`` is asked between steps (e.g. a SIGINT flag); when it answers True the run
+        ends at the last completed step, marked interrupted.
+        """
+        algorithm, observers = self.algorithm, self.observers
+        wall0 = wallclock.perf_counter()
+        done, stepping = 0, False
+        try:
+            for obs in observers:
+                obs.observe(0, algorithm.start)
+            for k in range(steps):
+                if stop is not None and stop():
+                    raise KeyboardInterrupt
+                stepping = True
+                algorithm.step(k)
+                stepping = False
+                done = k + 1
+                t_next = algorithm.time(done)
+                for obs in observers:
+                    obs.observe(done, t_next)
+                if progress is not None:
+                    progress(done, t_next)
+            return Outcome(True, steps, algorithm.time(steps), wallclock.perf_counter() - wall0)
+        except (SimulationError, KeyboardInterrupt) as err:
+            t_done = algorithm.time(done)
+            interrupted = isinstance(err, KeyboardInterrupt)
+            message = f"interrupted (Ctrl-C) at t = {t_done:.6g} s" if interrupted else str(err)
+            return Outcome(False, done, t_done, wallclock.perf_counter() - wall0, message, interrupted, stepping)

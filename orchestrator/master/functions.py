@@ -1,0 +1,129 @@
+"""Functions: computations between simulators, evaluated by the master (OSP-IS's concept).
+
+A function owns one float64 buffer per port. Each macro step the algorithm copies the
+connected simulator outputs into its input ports, calls :meth:`Function.calculate` and copies
+its output ports to the connected simulator inputs. ``calculate`` is told which inputs are
+new (when the connections carry a revision counter) and answers which outputs changed, so
+a function over a large vector signal costs only what changed.
+
+The OSP-IS functions are here with libcosim's port names: :class:`LinearTransformation`
+(``in``, ``out``), :class:`Sum` (``in[i]``, ``out``), :class:`VectorSum` (``in[i]``,
+``out``, each of ``dimension`` values). :class:`AdjacencySum` is the matrix form of one
+``VectorSum`` per row of a weighted adjacency: ``out[i] = sum_k a_ik in[k]``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Collection
+
+import numpy as np
+
+
+class Function:
+    """Base class: named input and output ports of fixed sizes, and a calculation.
+
+    Parameters
+    ----------
+    name : str
+        Unique in its system structure.
+    inputs, outputs : dict[str, int]
+        Port name -> number of values.
+    period : int
+        Calculated every ``period`` macro steps (1 = every step).
+    """
+
+    def __init__(self, name: str, inputs: dict[str, int], outputs: dict[str, int], period: int = 1):
+        if period < 1:
+            raise ValueError(f"function {name}: period must be >= 1 step, got {period}")
+        self.name, self.inputs, self.outputs, self.period = name, dict(inputs), dict(outputs), period
+        self.buffers = {port: np.zeros(size) for port, size in {**self.inputs, **self.outputs}.items()}
+
+    def port(self, name: str) -> np.ndarray:
+        """The buffer of a port (written in place by the algorithm and by :meth:`calculate`)."""
+        return self.buffers[name]
+
+    def calculate(self, t: float, changed: Collection[str] | None = None) -> Collection[str] | None:
+        """Compute the outputs at time ``t`` (s) from the inputs.
+
+        ``changed`` lists the input ports with new values (``None``: treat all as new).
+        Returns the output ports whose values changed (``None``: all of them).
+        """
+        raise NotImplementedError
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.name!r})"
+
+
+class LinearTransformation(Function):
+    """``out = factor * in + offset`` (OSP-IS ``LinearTransformation``)."""
+
+    def __init__(self, name: str, factor: float = 1.0, offset: float = 0.0):
+        super().__init__(name, {"in": 1}, {"out": 1})
+        self.factor, self.offset = float(factor), float(offset)
+
+    def calculate(self, t, changed=None):
+        self.buffers["out"][0] = self.factor * self.buffers["in"][0] + self.offset
+        return None
+
+
+class VectorSum(Function):
+    """``out = sum_i in[i]``, element-wise over ``dimension`` values (OSP-IS ``VectorSum``)."""
+
+    def __init__(self, name: str, input_count: int, dimension: int):
+        if input_count < 1 or dimension < 1:
+            raise ValueError(f"function {name}: inputCount and dimension must be >= 1")
+        super().__init__(name, {f"in[{i}]": dimension for i in range(input_count)}, {"out": dimension})
+        self._inputs = [self.buffers[f"in[{i}]"] for i in range(input_count)]
+
+    def calculate(self, t, changed=None):
+        if changed is not None and not changed:
+            return ()
+        out = self.buffers["out"]
+        out[:] = self._inputs[0]
+        for values in self._inputs[1:]:
+            out += values
+        return None
+
+
+class Sum(VectorSum):
+    """``out = sum_i in[i]`` of scalars (OSP-IS ``Sum``)."""
+
+    def __init__(self, name: str, input_count: int):
+        super().__init__(name, input_count, 1)
+
+
+class AdjacencySum(Function):
+    """Neighbour sums over a weighted graph: ``out[i] = sum_k a_ik in[k]`` (a consensus sum).
+
+    One matrix product for all receivers; after it only the receivers of a changed input
+    (``a_ik != 0``) are reported as changed. The input ports are the rows of one matrix
+    ``X`` and the output ports the rows of ``Y = A X``, so no values are copied between them.
+
+    Parameters
+    ----------
+    adjacency : (N, N) array_like
+        ``a_ik > 0`` if node ``i`` receives from node ``k``.
+    dimension : int
+        Values per node.
+    """
+
+    def __init__(self, name: str, adjacency, dimension: int, period: int = 1):
+        A = np.array(adjacency, dtype=float)
+        n = len(A)
+        super().__init__(name, {f"in[{k}]": dimension for k in range(n)}, {f"out[{i}]": dimension for i in range(n)},
+                         period)
+        self.adjacency = A
+        self.X = np.zeros((n, dimension))
+        self.Y = np.zeros((n, dimension))
+        for k in range(n):
+            self.buffers[f"in[{k}]"] = self.X[k]
+            self.buffers[f"out[{k}]"] = self.Y[k]
+        self._receivers = [tuple(f"out[{i}]" for i in np.flatnonzero(A[:, k])) for k in range(n)]
+
+    def calculate(self, t, changed=None):
+        if changed is not None and not changed:
+            return ()
+        np.matmul(self.adjacency, self.X, out=self.Y)
+        if changed is None:
+            return None
+        return {port for name in changed for port in self._receivers[int(name[3:-1])]}

@@ -1,0 +1,1 @@
+"""What a run leaves behind: figures, the paper report, exports to other tools."""

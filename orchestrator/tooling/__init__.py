@@ -1,0 +1,1 @@
+"""Building the FMUs, their documentation pages, and hosts outside Python."""

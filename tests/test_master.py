@@ -1,0 +1,208 @@
+"""The generic master: functions, OSP-IS systems that are not formations, the export read back."""
+
+import json
+import tomllib
+
+import numpy as np
+import pytest
+import tomlw
+from lxml import etree
+from lxml.builder import ElementMaker
+from numpy.testing import assert_allclose, assert_array_equal
+
+from auh_formation.parameters import group
+from auh_formation.plant import plant_from_parameters
+from auh_formation.trajectories import trajectory_from_parameters
+from conftest import ROOT
+from orchestrator.cli import main
+from orchestrator.formation.direct import defaults
+from orchestrator.master.functions import AdjacencySum, LinearTransformation, Sum, VectorSum
+from orchestrator.master.osp import MD_NS, NS, OspError, read_osp
+from orchestrator.master.recorder import read_table
+from orchestrator.outputs.export import export_scenario
+from orchestrator.runner import run_scenario, run_system
+from orchestrator.tooling.build import FMU_SOURCES, FMUS, source_model_description
+
+SCHEMAS = ROOT / "tests" / "schemas"
+E = ElementMaker(namespace=NS, nsmap={None: NS})
+
+
+# -- functions against hand computations --------------------------------------------------
+def test_linear_transformation():
+    f = LinearTransformation("f", factor=-2.5, offset=0.75)
+    f.port("in")[0] = 4.0
+    f.calculate(0.0)
+    assert f.port("out")[0] == -2.5 * 4.0 + 0.75
+
+
+@pytest.mark.parametrize("inputs", [[[1.0, 2.0, 3.0]], [[1.0, 2.0, 3.0], [0.5, -1.0, 1e-9]], [[1e16, 1.0, -1.0]] * 3])
+def test_vector_sum(inputs):
+    f = VectorSum("v", len(inputs), 3)
+    for i, values in enumerate(inputs):
+        f.port(f"in[{i}]")[:] = values
+    f.calculate(0.0)
+    expected = np.zeros(3)
+    for values in inputs:  # left to right, as libcosim sums
+        expected = expected + np.array(values)
+    assert_array_equal(f.port("out"), expected)
+
+
+def test_sum_of_scalars():
+    f = Sum("s", 3)
+    for i, v in enumerate((1.5, -0.25, 2.0)):
+        f.port(f"in[{i}]")[0] = v
+    f.calculate(0.0)
+    assert f.port("out")[0] == 3.25
+
+
+def test_adjacency_sum_equals_the_neighbour_sums_and_reports_only_affected_receivers():
+    A = np.array([[0, 1, 0, 1], [1, 0, 2.5, 0], [0, 1, 0, 0], [0, 0, 0, 0]], float)
+    f = AdjacencySum("x", A, 5)
+    W = np.random.default_rng(3).normal(size=(4, 5))
+    for k in range(4):
+        f.port(f"in[{k}]")[:] = W[k]
+    assert f.calculate(0.0) is None
+    for i in range(4):
+        assert_allclose(f.port(f"out[{i}]"), sum(A[i, k] * W[k] for k in range(4)), rtol=1e-15)
+    assert f.calculate(0.0, {"in[2]"}) == {"out[1]"}  # only AUH 2 receives from 3
+    assert f.calculate(0.0, {"in[0]"}) == {"out[1]"}
+    assert f.calculate(0.0, {"in[1]"}) == {"out[0]", "out[2]"}
+    assert f.calculate(0.0, set()) == ()
+
+
+# -- a system that is not a formation ----------------------------------------------------------
+def _variable(sim, name):
+    return E.Variable(simulator=sim, name=name)
+
+
+def _one_plant_system(folder, fmus):
+    """leader + plant with three functions: tau[1] = 100 eta_d_dot[1] (LinearTransformation),
+    tau[6] = psi_d + psi_d_dot (Sum), tau_ext[1..3] = eta_d_dot[1..3] + eta_d_ddot[1..3] (VectorSum)."""
+    connections = [E.SignalConnection(_variable("leader", "eta_d_dot[1]"), E.Signal(function="gain", name="in")),
+                   E.SignalConnection(E.Signal(function="gain", name="out"), _variable("plant", "tau[1]")),
+                   E.SignalConnection(_variable("leader", "eta_d[6]"), E.Signal(function="yaw", name="in[0]")),
+                   E.SignalConnection(_variable("leader", "eta_d_dot[6]"), E.Signal(function="yaw", name="in[1]")),
+                   E.SignalConnection(E.Signal(function="yaw", name="out"), _variable("plant", "tau[6]"))]
+    for j in range(3):
+        connections += [
+            E.SignalConnection(_variable("leader", f"eta_d_dot[{j + 1}]"), E.Signal(function="load", name=f"in[0][{j}]")),
+            E.SignalConnection(_variable("leader", f"eta_d_ddot[{j + 1}]"), E.Signal(function="load", name=f"in[1][{j}]")),
+            E.SignalConnection(E.Signal(function="load", name=f"out[{j}]"), _variable("plant", f"tau_ext[{j + 1}]")),
+        ]
+    root = E.OspSystemStructure(
+        E.StartTime("0.0"), E.EndTime("3.0"), E.BaseStepSize("0.01"), E.Algorithm("fixedStep"),
+        E.Simulators(E.Simulator(name="leader", source=str(fmus["leader"])),
+                     E.Simulator(E.InitialValues(E.InitialValue(E.Real(value="2.0"), variable="eta0[1]"),
+                                                 E.InitialValue(E.Integer(value="2"), variable="substeps")),
+                                 name="plant", source=str(fmus["auh_plant"]))),
+        E.Functions(E.LinearTransformation(name="gain", factor="100", offset="0"), E.Sum(name="yaw", inputCount="2"),
+                    E.VectorSum(name="load", inputCount="2", dimension="3")),
+        E.Connections(*connections), version="0.1")
+    path = folder / "OspSystemStructure.xml"
+    path.write_bytes(etree.tostring(root, pretty_print=True, xml_declaration=True, encoding="utf-8"))
+    return path
+
+
+def _reference_plant(stop, h):
+    """The same system computed with the maths modules (no FMI, no master)."""
+    leader = group(defaults(source_model_description(FMUS["leader"])))
+    plant = {**group(defaults(source_model_description(FMUS["auh_plant"])))}
+    plant["eta0"] = np.array(plant["eta0"], float)
+    plant["eta0"][0], plant["substeps"] = 2.0, 2
+    trajectory = trajectory_from_parameters(leader, FMU_SOURCES / "leader" / "resources")
+    model, x, substeps = plant_from_parameters(plant)
+    eta = [x[:6].copy()]
+    for k in range(round(stop / h)):
+        t = k * h  # Jacobi: the functions see the leader at t_k
+        eta_d, eta_d_dot, eta_d_ddot = trajectory(t)
+        tau, tau_ext = np.zeros(6), np.zeros(6)
+        tau[0] = 100.0 * eta_d_dot[0]
+        tau[5] = eta_d[5] + eta_d_dot[5]
+        tau_ext[:3] = eta_d_dot[:3] + eta_d_ddot[:3]
+        x = model.step(t, x, tau + tau_ext, h, substeps)
+        eta.append(x[:6].copy())
+    return np.array(eta)
+
+
+@pytest.mark.fmu
+def test_the_master_runs_a_system_that_is_not_a_formation(fmus, tmp_path):
+    path = _one_plant_system(tmp_path, fmus)
+    etree.XMLSchema(etree.parse(str(SCHEMAS / "OspSystemStructure.xsd"))).assertValid(etree.parse(str(path)))
+    result = run_system(tmp_path, tmp_path / "run")  # a folder holding the file
+    assert result.exit_code == 0, result.summary["error"]
+    table = read_table(tmp_path / "run" / "results.csv")
+    eta = np.column_stack([table[f"plant.eta[{j + 1}]"] for j in range(6)])
+    assert len(eta) == 301 and "plant.tau[1]" not in table  # inputs are not recorded, outputs are
+    assert_allclose(eta, _reference_plant(3.0, 0.01), rtol=1e-12, atol=1e-12)
+    assert abs(eta[-1, 0] - eta[0, 0]) > 0.01  # the functions really drive the plant
+
+
+@pytest.mark.fmu
+def test_run_command_takes_an_osp_file(fmus, tmp_path, capsys):
+    path = _one_plant_system(tmp_path, fmus)
+    out = tmp_path / "cli"
+    assert main(["run", str(path), "--out", str(out), "--stop-time", "0.5", "--step-size", "0.005"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["complete"] and summary["steps"] == 100 and summary["system"]["functions"] == ["gain", "yaw", "load"]
+    assert "2 simulators, 3 functions, 100 steps" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda r: r.find(f"{{{NS}}}Algorithm").__setattr__("text", "ecco"), "Algorithm"),
+    (lambda r: r.find(f"{{{NS}}}Simulators")[1].set("source", "missing.fmu"), "no FMU at"),
+    (lambda r: r.find(f"{{{NS}}}Functions")[0].set("name", "other"), "no function 'gain'"),
+    (lambda r: r.find(f"{{{NS}}}Connections")[0][0].set("name", "nothing[1]"), "no variable 'nothing[1]'"),
+    (lambda r: r.find(f"{{{NS}}}Connections")[0][1].set("name", "in[3]"), "'in[3]' is not a signal"),
+    (lambda r: r.find(f"{{{NS}}}Functions")[2].set("dimension", "x"), "VectorSum 'load'"),
+    (lambda r: r.find(f"{{{NS}}}Simulators")[1][0][0].set("variable", "eta9"), "InitialValue 'eta9'"),
+])
+@pytest.mark.fmu
+def test_bad_osp_files_are_refused_naming_the_element(fmus, tmp_path, change, message):
+    path = _one_plant_system(tmp_path, fmus)
+    tree = etree.parse(str(path))
+    change(tree.getroot())
+    tree.write(str(path))
+    with pytest.raises(OspError, match=message.replace("[", r"\[").replace("]", r"\]")):
+        read_osp(path)
+    assert main(["run", str(path), "--out", str(tmp_path / "x")]) == 2
+
+
+def test_a_non_xml_file_is_bad_input(tmp_path, capsys):
+    path = tmp_path / "OspSystemStructure.xml"
+    path.write_text("<OspSystemStructure")
+    assert main(["run", str(path)]) == 2
+    assert "not a readable XML file" in capsys.readouterr().err
+
+
+# -- the export read back ---------------------------------------------------------------------
+def _short_paper(tmp_path, stop=1.0):
+    raw = tomllib.loads((ROOT / "scenarios" / "paper_lozenge.toml").read_text())
+    raw["simulation"]["stop_time"] = stop
+    path = tmp_path / "paper.toml"
+    path.write_text(tomlw.dumps(raw))
+    return path
+
+
+@pytest.mark.scenario
+def test_the_osp_export_of_the_paper_scenario_reproduces_its_run(tmp_path):
+    from orchestrator.formation.scenario import load_scenario
+
+    scenario = load_scenario(_short_paper(tmp_path))
+    exported = export_scenario(scenario, "osp", tmp_path / "osp")
+    etree.XMLSchema(etree.parse(str(SCHEMAS / "OspSystemStructure.xsd"))).assertValid(etree.parse(str(exported)))
+    md = next((tmp_path / "osp").glob("*_OspModelDescription.xml"))
+    etree.XMLSchema(etree.parse(str(SCHEMAS / "OspModelDescription.xsd"))).assertValid(etree.parse(str(md)))
+    system = read_osp(exported)
+    assert [type(f).__name__ for f in system.structure.functions] == ["VectorSum"] * 4
+    assert ("auh1_controller", "W_hat[1,1]") in system.grouped
+    ours = run_scenario(scenario, tmp_path / "scenario")
+    osp = run_system(exported, tmp_path / "from_osp", algorithm=scenario.algorithm, output_interval=scenario.output_interval)
+    assert ours.complete and osp.complete
+    a, b = ours.table(), osp.table()
+    assert_array_equal(a["time"], b["time"])
+    for agent in ("auh1", "auh2", "auh3", "auh4"):
+        for j in range(6):
+            column = f"{agent}_plant.eta[{j + 1}]"
+            assert np.abs(a[column] - b[column]).max() <= 1e-9, column
+        assert_allclose(a[f"{agent}_controller.tau[1]"], b[f"{agent}_controller.tau[1]"], rtol=1e-12, atol=1e-9)
+    assert np.abs(a["auh1_plant.eta[1]"] - a["auh1_plant.eta[1]"][0]).max() > 1.0  # the formation really moved

@@ -217,10 +217,15 @@ def _add_exchange(structure: SystemStructure, agents, A: np.ndarray, nodes: int,
     """The weight exchange as one :class:`AdjacencySum` function (see the module docstring)."""
     out_names, in_names = weight_ports(nodes)
     revision = REVISION if any(v.name == REVISION and v.causality == "output" for v in md.modelVariables) else None
+    if not A.any():  # nobody listens: every W_sum stays at its start value 0
+        return
     structure.functions.append(AdjacencySum(EXCHANGE, A, DOF * nodes, period))
     for k, agent in enumerate(agents):
-        structure.function_inputs.append(FunctionInput(agent.controller, tuple(out_names), EXCHANGE, f"in[{k}]", revision))
-        structure.function_outputs.append(FunctionOutput(EXCHANGE, f"out[{k}]", agent.controller, tuple(in_names)))
+        if A[:, k].any():  # somebody receives from k (else its 1,200 values need not be read)
+            structure.function_inputs.append(FunctionInput(agent.controller, tuple(out_names), EXCHANGE, f"in[{k}]",
+                                                           revision))
+        if A[k].any():
+            structure.function_outputs.append(FunctionOutput(EXCHANGE, f"out[{k}]", agent.controller, tuple(in_names)))
 
 
 def check_ports(role: str, fmu: Path, md) -> None:

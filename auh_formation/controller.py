@@ -1,4 +1,4 @@
-"""Formation controller of one AUH (paper sec. 3-4, shared/method.md sec. 3-5).
+"""Formation controller of one AUH (paper sec. 3-4, docs/method.md sec. 3-5).
 
 Per step, with ``y = eta`` measured and the leader's ``eta_d``, ``eta_d_dot``:
 
@@ -107,7 +107,7 @@ class ControllerParameters:
             i = int(bad[0])
             raise ParameterError(
                 f"l[{i + 1}]: {self.l[i]} must be below L1[{i + 1}] = {self.L1[i]}: the output-error loop "
-                "s^3 + L1 s^2 + L2 s + l L2 is stable only for l < L1 (Routh; shared/method.md sec. 4)"
+                "s^3 + L1 s^2 + L2 s + l L2 is stable only for l < L1 (Routh; docs/method.md sec. 4)"
             )
         for name in ("s1", "s2"):
             if not getattr(self, name) > 0.0:

@@ -21,8 +21,14 @@ The slave classes use it through :class:`PortSlave`::
 from __future__ import annotations
 
 import copy
-import pickle
+import enum
+import io
+import json
+import types
+import zipfile
+import weakref
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from pythonfmu import Fmi2Slave
@@ -66,6 +72,7 @@ UNITS: dict[str, dict[str, int]] = {
 
 
 _KEEP_ALIVE: list = []
+_LIVE: "weakref.WeakSet" = weakref.WeakSet()  # every PortSlave instance (for _fmu_state_from_bytes)
 
 
 def fail(slave, message: str, error: type[Exception] = RuntimeError):
@@ -244,13 +251,159 @@ class PortMap:
                 self._arrays[key][:] = value
 
 
-def state_to_bytes(state: dict) -> bytes:
-    """Serialise a state of :meth:`PortMap.get_state` (pickle protocol 5)."""
-    return pickle.dumps(state, protocol=5)
+#: First bytes of a serialised FMU state (format version 1): the magic, then an
+#: uncompressed .npz archive (``tree``: the JSON structure, ``a0``, ``a1``, ...: the arrays).
+STATE_MAGIC = b"AUH-FMU-STATE v1\n"
 
 
-def state_from_bytes(data: bytes) -> dict:
-    return pickle.loads(bytes(data))
+class StateError(ValueError):
+    """Bytes that are not a serialised state of this FMU (malformed, or another structure)."""
+
+
+def serialize(state: dict) -> bytes:
+    """Serialise a state of :meth:`PortMap.get_state` as data only: JSON and .npy arrays.
+
+    Objects (the slaves' models) are written as the tree of their attributes; arrays
+    bit for bit through ``np.save``; functions and classes are not written (they are
+    configuration, restored from the receiving instance). Nothing in the bytes can
+    name code to run: :func:`deserialize` reads them back only into a template.
+    """
+    arrays: list[np.ndarray] = []
+    tree = _encode(state, arrays, {}, "state")
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w", zipfile.ZIP_STORED) as z:
+        z.writestr("tree.json", json.dumps(tree, separators=(",", ":")))
+        for i, a in enumerate(arrays):
+            member = io.BytesIO()
+            np.save(member, a, allow_pickle=False)
+            z.writestr(f"a{i}.npy", member.getvalue())
+    return STATE_MAGIC + buffer.getvalue()
+
+
+@dataclass(frozen=True)
+class SerializedState:
+    """A state read back by :func:`deserialize`: plain data (a JSON tree and numpy arrays)."""
+
+    tree: object
+    arrays: tuple
+
+    def into(self, template: dict) -> dict:
+        """This state read into a deep copy of ``template``, a state of the receiving
+        instance (:meth:`PortMap.get_state`): every value must have the template's type,
+        shape and structure, so nothing outside the copy changes. Raises :class:`StateError`."""
+        return _restore(copy.deepcopy(template), self.tree, list(self.arrays), "state")
+
+
+def deserialize(data: bytes) -> SerializedState:
+    """Read bytes written by :func:`serialize`, as data only (never unpickled).
+
+    Raises :class:`StateError` for anything else: wrong magic, a broken or compressed
+    archive, JSON or .npy that does not parse, object arrays (which would need pickle).
+    """
+    data = bytes(data)
+    if not data.startswith(STATE_MAGIC):
+        raise StateError("not a serialised auh-formation FMU state (wrong magic bytes)")
+    try:
+        with zipfile.ZipFile(io.BytesIO(data[len(STATE_MAGIC):])) as z:
+            members = z.infolist()
+            if any(m.compress_type != zipfile.ZIP_STORED or m.file_size > len(data) for m in members):
+                raise StateError("the state archive has compressed or oversized members")
+            names = [m.filename for m in members]
+            if not names or names[0] != "tree.json" or names[1:] != [f"a{i}.npy" for i in range(len(names) - 1)]:
+                raise StateError("the state archive does not hold tree.json, a0.npy, a1.npy, ...")
+            tree = json.loads(z.read("tree.json").decode("utf-8"))
+            arrays = tuple(np.lib.format.read_array(io.BytesIO(z.read(n)), allow_pickle=False) for n in names[1:])
+    except StateError:
+        raise
+    except Exception as err:  # zip, JSON, .npy or pickle refusal: all malformed input
+        raise StateError(f"malformed state bytes ({type(err).__name__}: {err})") from None
+    return SerializedState(tree, arrays)
+
+
+_OPAQUE = (types.FunctionType, types.BuiltinFunctionType, types.MethodType, type, types.ModuleType, enum.Enum)
+
+
+def _encode(value, arrays: list, seen: dict, path: str):
+    """The JSON node of ``value``; arrays are appended to ``arrays`` (see :func:`serialize`)."""
+    if value is None or type(value) in (bool, int, float, str):  # exact: np.float64 is a float too
+        return {"t": "v", "v": value}
+    if isinstance(value, _OPAQUE) or callable(value) and not hasattr(value, "__dict__"):
+        return {"t": "f"}
+    if id(value) in seen:  # the same object again: kept shared by the template
+        return {"t": "r"}
+    seen[id(value)] = value
+    if isinstance(value, (np.ndarray, np.generic)):
+        array = np.asarray(value)
+        if array.dtype.hasobject:
+            raise StateError(f"{path}: an object array cannot be serialised")
+        arrays.append(array)
+        return {"t": "a" if isinstance(value, np.ndarray) else "g", "i": len(arrays) - 1}
+    if isinstance(value, (list, tuple)):
+        return {"t": "l" if isinstance(value, list) else "u",
+                "v": [_encode(v, arrays, seen, f"{path}[{i}]") for i, v in enumerate(value)]}
+    if isinstance(value, dict):
+        return {"t": "d", "k": [_encode(k, arrays, seen, f"{path} key") for k in value],
+                "v": [_encode(v, arrays, seen, f"{path}[{k!r}]") for k, v in value.items()]}
+    if hasattr(value, "__dict__"):
+        return {"t": "o", "v": {k: _encode(v, arrays, seen, f"{path}.{k}") for k, v in vars(value).items()}}
+    raise StateError(f"{path}: cannot serialise a {type(value).__name__}")
+
+
+def _restore(template, node, arrays: list, path: str):
+    """``template`` with the values of ``node`` (its type, shape and structure checked)."""
+    if not isinstance(node, dict) or "t" not in node:
+        raise StateError(f"{path}: malformed node")
+    kind = node["t"]
+    if kind in ("f", "r"):
+        return template
+    if kind == "v":
+        value = node.get("v")
+        if type(value) is not type(template):
+            raise StateError(f"{path}: expected a {type(template).__name__}, got {type(value).__name__}")
+        return value
+    if kind in ("a", "g"):
+        i = node.get("i")
+        if not isinstance(i, int) or not 0 <= i < len(arrays):
+            raise StateError(f"{path}: no array {i!r}")
+        array = arrays[i]
+        if not isinstance(template, np.ndarray if kind == "a" else np.generic) or \
+                array.shape != np.shape(template) or array.dtype != template.dtype:
+            raise StateError(f"{path}: expected {type(template).__name__} {np.shape(template)} {np.asarray(template).dtype}, "
+                             f"got {array.shape} {array.dtype}")
+        if kind == "g":
+            return template.dtype.type(array[()])
+        template[...] = array
+        return template
+    items = node.get("v")
+    if kind in ("l", "u"):
+        if not isinstance(template, list if kind == "l" else tuple) or not isinstance(items, list) \
+                or len(items) != len(template):
+            raise StateError(f"{path}: expected a {type(template).__name__} of {_len(template)} items")
+        restored = [_restore(t, n, arrays, f"{path}[{i}]") for i, (t, n) in enumerate(zip(template, items))]
+        return restored if kind == "l" else tuple(restored)
+    if kind == "d":
+        keys = node.get("k")
+        if not isinstance(template, dict) or not isinstance(keys, list) or not isinstance(items, list) \
+                or len(keys) != len(template) or len(items) != len(template):
+            raise StateError(f"{path}: expected a dict of {_len(template)} items")
+        out = {}
+        for (key, value), key_node, value_node in zip(template.items(), keys, items):
+            if _restore(key, key_node, arrays, f"{path} key") != key:
+                raise StateError(f"{path}: unexpected key")
+            out[key] = _restore(value, value_node, arrays, f"{path}[{key!r}]")
+        return out
+    if kind == "o":
+        attributes = vars(template) if hasattr(template, "__dict__") else None
+        if attributes is None or not isinstance(items, dict) or set(items) != set(attributes):
+            raise StateError(f"{path}: expected a {type(template).__name__} with the same attributes")
+        for name in list(attributes):
+            attributes[name] = _restore(attributes[name], items[name], arrays, f"{path}.{name}")
+        return template
+    raise StateError(f"{path}: unknown node type {kind!r}")
+
+
+def _len(value) -> str:
+    return str(len(value)) if hasattr(value, "__len__") else "?"
 
 
 class PortSlave(Fmi2Slave):
@@ -258,7 +411,7 @@ class PortSlave(Fmi2Slave):
 
     Provides the bulk ``get_real``/``set_real``, the experiment's start time, and an FMU
     state made of every port plus the attributes named in ``state_attributes``
-    (deep-copied, pickled when serialised), so ``canGetAndSetFMUstate`` holds.
+    (deep-copied; serialised as data only, :func:`serialize`), so ``canGetAndSetFMUstate`` holds.
     """
 
     state_attributes: tuple[str, ...] = ()
@@ -267,6 +420,7 @@ class PortSlave(Fmi2Slave):
         super().__init__(**kwargs)
         self.ports = PortMap(self)
         self.time = 0.0
+        _LIVE.add(self)
 
     def get_real(self, vrs):
         return self.ports.get_real(vrs)
@@ -281,7 +435,26 @@ class PortSlave(Fmi2Slave):
         return self.ports.get_state(("time",) + self.state_attributes)
 
     def _set_fmu_state(self, state):
+        if isinstance(state, SerializedState):  # from bytes: checked against this instance first
+            try:
+                state = state.into(self._get_fmu_state())
+            except StateError as err:
+                fail(self, f"{self.instance_name}: fmi2SetFMUstate: the deserialised state does not fit: {err}", StateError)
         self.ports.set_state(state)
 
-    _fmu_state_to_bytes = staticmethod(state_to_bytes)
-    _fmu_state_from_bytes = staticmethod(state_from_bytes)
+    _fmu_state_to_bytes = staticmethod(serialize)
+
+    @classmethod
+    def _fmu_state_from_bytes(cls, data: bytes) -> SerializedState:
+        """fmi2DeSerializeFMUstate (pythonfmu calls it on the class): data only, never
+        unpickled; malformed bytes give an error status (pythonfmu: fmi2Fatal, with the
+        reason in its log message) and change nothing. The structure is checked against
+        the instance at fmi2SetFMUstate."""
+        try:
+            return deserialize(data)
+        except StateError:
+            # pythonfmu releases the instance, its class and log queue once too often after
+            # an exception (see fail); the instance is not known here, so every live one of
+            # this class is kept (a leak only after refused bytes)
+            _KEEP_ALIVE.extend((s, cls, s.log_queue) for s in list(_LIVE) if isinstance(s, cls))
+            raise

@@ -105,7 +105,7 @@ def paper_uncertainty(nu) -> tuple[float, ...]:
     """Unmodelled dynamics ``Delta(nu)`` of the paper's section 5 (N, N m).
 
     ``Delta = [cos(u)^2 + 1, sin(v)^2 + 1, 0.1 w^2 + 1, 1 - cos(p)^2, 1 - sin(q)^2, 0.2 r^2]``
-    as read from the extracted text (shared/method.md section 1).
+    as read from the extracted text (docs/method.md section 1).
     """
     u, v, w, p, q, r = nu
     return (

@@ -9,11 +9,12 @@ In the second-order form of paper eq. 3, with ``x1 = eta`` and ``x2 = eta_dot``,
     x2_dot = J1 (tau + tau_ext + k_d tau_d) + F,   J1 = J M^-1
     F = J_dot nu - J M^-1 (C(nu) nu + D(nu) nu + k_u Delta(nu) + g(eta))
 
-so ``F`` is everything in ``eta_ddot`` except the applied loads (shared/method.md 1.1).
+so ``F`` is everything in ``eta_ddot`` except the applied loads (docs/method.md 1.1).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -141,6 +142,9 @@ def plant_from_parameters(p) -> tuple[PlantModel, np.ndarray, int]:
         raise ParameterError(f"theta_limit: {theta_limit} rad must lie in (0, pi/2)")
     if not np.all(np.isfinite(x0)):
         raise ParameterError("eta0, nu0: the initial state must be finite")
+    for name in ("uncertainty_gain", "disturbance_gain"):  # scales: 0 switches off, a sign would flip the model
+        if not (math.isfinite(float(p[name])) and float(p[name]) >= 0.0):
+            raise ParameterError(f"{name}: {p[name]} must be a finite number >= 0 (0 switches it off)")
     if abs(x0[4]) >= theta_limit:
         raise ParameterError(f"eta0[5]: initial pitch {x0[4]} rad is beyond theta_limit = {theta_limit}")
     model = PlantModel(

@@ -9,7 +9,7 @@ Centre layouts:
 * ``diagonal`` (the paper's "200 nodes with the centres evenly spaced on [-4, 4]"):
   ``mu_k = c_k (1, .., 1)`` with ``c = linspace(centre_min, centre_max, q)``. A lattice of
   200 points in 6 or 12 dimensions is impossible, so this is the reading of the paper
-  (shared/method.md sec. 4); it resolves only the mean of the input's components.
+  (docs/method.md sec. 4); it resolves only the mean of the input's components.
 * ``lattice``: a regular grid of ``n`` points per axis over ``[centre_min, centre_max]`` in
   each of the selected input components (``q = n^d``), the lattice of Lemma 2.
 

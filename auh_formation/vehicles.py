@@ -1,7 +1,7 @@
 """Vehicle parameter sets for the AUH plant.
 
 The paper takes its AUH model "from [14]" and prints no numbers, and no public source of
-the disc-shaped AUH's hydrodynamic coefficients exists (shared/method.md section 1.2). The
+the disc-shaped AUH's hydrodynamic coefficients exists (docs/method.md section 1.2). The
 default set is therefore a documented surrogate; see ``docs/vehicles.md`` for the derivation
 of every number. Each field maps onto FMU parameters of the same name (vectors as
 ``name[1]..name[n]``), so a user can load any vehicle without code.
@@ -103,6 +103,7 @@ class Vehicle:
                     f"{name}[{i + 1}]: {value[i]} is negative; {name} holds the positive "
                     "coefficients (e.g. D_lin = -X_u), so it must be >= 0 for a passive vehicle"
                 )
+        self._validate_rigid_body_inertia()
         M = self.M
         eig = np.linalg.eigvalsh(0.5 * (M + M.T))
         if eig[0] <= 0.0:
@@ -111,6 +112,25 @@ class Vehicle:
                 f"eigenvalue {eig[0]:.4g}); check the inertia (Ix, Iy, Iz > 0 and the "
                 "triangle inequalities) and the added mass"
             )
+
+    def _validate_rigid_body_inertia(self) -> None:
+        """The rigid body on its own, before any added mass: ``Ix, Iy, Iz > 0``, ``I_g``
+        positive definite and its principal moments ``I1 <= I2 <= I3`` with ``I1 + I2 >= I3``
+        (true of every mass distribution). The added mass ``M_A`` may keep ``M`` positive
+        definite with a negative ``Ix``; that vehicle still does not exist."""
+        for name in ("Ix", "Iy", "Iz"):
+            value = getattr(self, name)
+            if value <= 0.0:
+                raise ParameterError(f"{name}: moment of inertia {value} kg m^2 must be positive (the rigid body's "
+                                     "own inertia about the CG, without added mass)")
+        principal = np.linalg.eigvalsh(self.I_g)
+        if principal[0] <= 0.0:
+            raise ParameterError(f"Ixy, Ixz, Iyz: the rigid-body inertia tensor I_g is not positive definite (smallest "
+                                 f"principal moment {principal[0]:.4g} kg m^2); the products of inertia are too large")
+        if principal[0] + principal[1] < principal[2] * (1.0 - 1e-12):
+            raise ParameterError(f"Ix, Iy, Iz: principal moments {principal[0]:.4g}, {principal[1]:.4g}, "
+                                 f"{principal[2]:.4g} kg m^2 break the triangle inequality I1 + I2 >= I3 that every "
+                                 "rigid body satisfies")
 
     def to_parameters(self) -> dict[str, float]:
         """FMU parameter names and values, vectors flattened as ``name[i]`` (1-based)."""
@@ -181,7 +201,7 @@ def _disc(stabilised: bool) -> Vehicle:
     if stabilised:
         # Fins/shape stabilisation surrogate: the heave added mass is set to the edgewise
         # value, which removes the destabilising Munk moment (A33 - A11) u w, and the fins
-        # add roll/pitch damping (shared/method.md section 1.2, docs/vehicles.md).
+        # add roll/pitch damping (docs/method.md section 1.2, docs/vehicles.md).
         M_A = M_A.copy()
         M_A[2] = M_A[0]
         D_lin[3:5] += 100.0

@@ -1,18 +1,51 @@
-"""Command line: ``auh-formation build | validate | run | plot``.
+"""Command line: ``auh-formation build | validate | run | plot | export | docs | report``.
 
-Exit codes: 0 done, 1 simulation failure, 2 bad input.
+Exit codes: 0 done, 1 simulation failure (or Ctrl-C, or an internal error), 2 bad input.
+Nothing a user can cause shows a traceback: bad input is one line ``auh-formation: error:
+...`` naming the path, field or flag and the fix (exit 2); an unexpected internal error
+prints one line pointing to a log file that holds the traceback (exit 1).
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime
+import math
+import os
 import sys
+import tempfile
 import time
+import traceback
 from pathlib import Path
 
+from .interrupts import catch_interrupts, interrupt_requested
+from .run_folder import RunFolder, RunFolderError, check_folder, check_target, nearest_folder
 from .runner import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, InputError
+from .scenario import MAX_CONTROLLER_NODES, ScenarioError
 
 PAPER = "scenarios/paper_lozenge.toml"
+
+
+#: Errors that are the user's to fix: one line, exit 2.
+BAD_INPUT = (ScenarioError, InputError, RunFolderError)
+
+
+class UsageError(InputError):
+    """A command line argparse refuses (unknown flag, a value of the wrong type)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with the project's one-line error format; :func:`main` returns 2 (no SystemExit)."""
+
+    def error(self, message):
+        raise UsageError(f"{message} (see '{self.prog} --help')")
+
+
+def _path(text: str) -> Path:
+    """argparse type of every path argument: an empty path is refused, not read as '.'."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("the path is empty; give a file or folder name")
+    return Path(text)
 
 
 class Progress:
@@ -49,7 +82,8 @@ class Progress:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(
+
+    parser = _Parser(
         prog="auh-formation",
         description="FMI co-simulation of AUH formation control (Wu, Song, Huang, JMSE 2024, 12, 2246).",
         epilog="Exit codes: 0 done, 1 simulation failure, 2 bad input.",
@@ -59,7 +93,7 @@ def main(argv=None) -> int:
     p = sub.add_parser("build", help="build the three FMUs (only what changed) and validate them",
                        description="Build auh_plant.fmu, formation_controller.fmu and leader.fmu with pythonfmu and check "
                                    "them with fmpy.validation.validate_fmu.")
-    p.add_argument("--out", type=Path, default=None, help="build folder (default: build/fmus of the checkout)")
+    p.add_argument("--out", type=_path, default=None, help="build folder (default: build/fmus of the checkout)")
     p.add_argument("--force", action="store_true", help="rebuild even if nothing changed")
     p.add_argument("--nodes", type=int, default=None, metavar="Q",
                    help="also build a controller variant with Q RBF nodes per sub-network (e.g. 225 for a 15 x 15 lattice)")
@@ -67,45 +101,62 @@ def main(argv=None) -> int:
     p = sub.add_parser("validate", help="check a scenario without running it",
                        description="Check a scenario file (keys, types, graph, step sizes, FMUs and their ports, "
                                    "parameter names, initial errors inside the funnel) without stepping.")
-    p.add_argument("scenario", type=Path, help="scenario TOML file")
+    p.add_argument("scenario", type=_path, help="scenario TOML file")
 
     p = sub.add_parser("run", help="run a scenario", description="Co-simulate a scenario and write results, summary and plots.")
-    p.add_argument("scenario", type=Path, nargs="?", default=Path(PAPER), help=f"scenario TOML file (default: {PAPER})")
-    p.add_argument("--out", type=Path, default=None, help="output folder (default: runs/<name>-<timestamp>)")
+    p.add_argument("scenario", type=_path, nargs="?", default=Path(PAPER), help=f"scenario TOML file (default: {PAPER})")
+    p.add_argument("--out", type=_path, default=None, help="output folder (default: runs/<name>-<timestamp>)")
     p.add_argument("--stop-time", type=float, default=None, metavar="T", help="stop at T s instead of the scenario's stop_time")
     p.add_argument("--no-plots", action="store_true", help="do not draw the figures")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an existing non-empty --out folder (only once the new run has produced its folder)")
 
     p = sub.add_parser("plot", help="draw the figures of a finished run", description="Draw the PNG figures of a run folder.")
-    p.add_argument("run_dir", type=Path, help="a folder written by 'auh-formation run'")
+    p.add_argument("run_dir", type=_path, help="a folder written by 'auh-formation run'")
 
     p = sub.add_parser("export", help="write a scenario as an SSP archive or an OSP system structure",
                        description="Export the formation (FMUs, parameters, connections) for OMSimulator, libcosim or ecos. "
                                    "OSP keeps the weight exchange (VectorSum functions); SSP 1.0 cannot sum, so its "
                                    "controllers adapt alone.")
-    p.add_argument("scenario", type=Path, help="scenario TOML file")
+    p.add_argument("scenario", type=_path, help="scenario TOML file")
     p.add_argument("--format", choices=("ssp", "osp"), required=True)
-    p.add_argument("--out", type=Path, required=True, help="an .ssp file (ssp) or a folder (osp)")
+    p.add_argument("--out", type=_path, required=True, help="an .ssp file (ssp) or a folder (osp)")
     p.add_argument("--step-size", type=float, default=None, metavar="H", help="override the scenario's step size")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --out (once the new export is written)")
 
     p = sub.add_parser("docs", help="write docs/fmus/*.md from the FMUs' modelDescriptions",
                        description="Generate one page per FMU (ports, units, defaults, host set-up, import notes).")
-    p.add_argument("--out", type=Path, default=None, help="folder (default: docs/fmus of the checkout)")
+    p.add_argument("--out", type=_path, default=None, help="folder (default: docs/fmus of the checkout)")
 
     p = sub.add_parser("report", help="reproduce the paper's figures and Table 3 as a Markdown report",
                        description="Run the scenarios the paper's evidence needs and write report.md with PNG figures: "
                                    "Figures 2-7, Table 3, the deviations and the provenance of every number.")
-    p.add_argument("--out", type=Path, default=Path("report"), help="output folder (default: report)")
+    p.add_argument("--out", type=_path, default=Path("report"), help="output folder (default: report)")
     p.add_argument("--quick", action="store_true", help="shortened runs (for tests); the numbers are not the paper's")
 
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except UsageError as err:
+        return _bad_input(err)
     if args.command is None:
         parser.print_help()
         return EXIT_BAD_INPUT
     try:
-        return COMMANDS[args.command](args)
-    except KeyboardInterrupt:
+        # Ctrl-C is a flag the run checks between steps (orchestrator/interrupts.py); as the
+        # program (no argv) the handler stays installed until the process has ended
+        with catch_interrupts(restore=argv is not None):
+            status = COMMANDS[args.command](args)
+            if interrupt_requested() and status == EXIT_OK:
+                print("auh-formation: interrupted (Ctrl-C); the command had finished", file=sys.stderr)
+                status = EXIT_FAILED
+            return status
+    except BAD_INPUT as err:
+        return _bad_input(err)
+    except KeyboardInterrupt:  # outside the main thread, where no handler can be installed
         print("auh-formation: interrupted", file=sys.stderr)
         return EXIT_FAILED
+    except Exception as err:  # a bug: one line and a log with the traceback, never a traceback on screen
+        return _internal_error(err, args.command)
 
 
 def _bad_input(err) -> int:
@@ -113,19 +164,55 @@ def _bad_input(err) -> int:
     return EXIT_BAD_INPUT
 
 
+def _internal_error(err: Exception, command: str) -> int:
+    """Write the traceback to a log file and print one line pointing to it (exit 1)."""
+    stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+    text = "".join(traceback.format_exception(err))
+    log = None
+    for folder in (Path.cwd(), Path(tempfile.gettempdir())):
+        try:
+            log = folder / f"auh-formation-error-{stamp}-{os.getpid()}.log"
+            log.write_text(f"auh-formation {command}: internal error\n{text}")
+            break
+        except OSError:
+            log = None
+    where = f"the traceback is in {log}" if log else "no log file could be written"
+    print(f"auh-formation: internal error ({type(err).__name__}: {err}); {where}; please report it", file=sys.stderr)
+    return EXIT_FAILED
+
+
+def _seconds(flag: str, value: float | None) -> float | None:
+    """A time given on the command line: finite and positive (s)."""
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise InputError(f"{flag}: {value} must be a finite number of seconds > 0")
+    return value
+
+
+def _override(flag: str, value: float, apply):
+    """``apply(value)``, a scenario rebuilt with a flag's value; its errors name the flag."""
+    try:
+        return apply(value)
+    except ScenarioError as err:
+        field = f" (it replaces {err.field})" if err.field else ""
+        raise InputError(f"{flag} {value:g}: {err.detail}{field}") from None
+
+
 def cmd_build(args) -> int:
     from fmpy.validation import validate_fmu
 
     from .build import DEFAULT_BUILD_DIR, FMUS, BuildError, build_specs, controller_spec
 
+    if args.nodes is not None and not 1 <= args.nodes <= MAX_CONTROLLER_NODES:
+        return _bad_input(f"--nodes: {args.nodes} must be a whole number from 1 to {MAX_CONTROLLER_NODES}")
+    out = check_folder(args.out if args.out is not None else DEFAULT_BUILD_DIR, "--out", create=True)
     specs = list(FMUS.values()) + ([controller_spec(args.nodes)] if args.nodes else [])
     try:
-        if args.nodes is not None and args.nodes < 1:
-            return _bad_input(f"--nodes: {args.nodes} must be >= 1")
-        built = build_specs(args.out or DEFAULT_BUILD_DIR, specs, force=args.force)
+        built = build_specs(out, specs, force=args.force)
     except BuildError as err:
         print(f"auh-formation: build failed: {err}", file=sys.stderr)
         return EXIT_FAILED
+    except OSError as err:
+        return _bad_input(f"--out: cannot write the FMUs in {out}: {err.strerror}; give a writable folder")
     status = EXIT_OK
     for name, path in built.items():
         problems = validate_fmu(str(path))
@@ -138,23 +225,20 @@ def cmd_build(args) -> int:
 
 def cmd_validate(args) -> int:
     from .runner import Session, prepare
-    from .scenario import ScenarioError, load_scenario
+    from .scenario import load_scenario
     from .slave import SimulationError
 
+    scenario = load_scenario(args.scenario)
+    _, descriptions, system = prepare(scenario)
+    session = None
     try:
-        scenario = load_scenario(args.scenario)
-        _, descriptions, system = prepare(scenario)
-        session = None
-        try:
-            session = Session(system, descriptions)
-            session.initialize(scenario, None)
-        except SimulationError as err:
-            raise InputError(f"initialization failed: {err}") from None
-        finally:
-            if session is not None:
-                session.close()
-    except (ScenarioError, InputError) as err:
-        return _bad_input(err)
+        session = Session(system, descriptions)
+        session.initialize(scenario, None)
+    except SimulationError as err:
+        raise InputError(f"initialization failed: {err}") from None
+    finally:
+        if session is not None:
+            session.close()
     print(f"{args.scenario}: valid ({len(scenario.agents)} agents, {scenario.steps} steps of {scenario.step_size:g} s, "
           f"{scenario.algorithm}, scenario hash {scenario.hash[:12]})")
     return EXIT_OK
@@ -162,23 +246,18 @@ def cmd_validate(args) -> int:
 
 def cmd_run(args) -> int:
     from .runner import run_scenario
-    from .scenario import ScenarioError, load_scenario
+    from .scenario import load_scenario
 
-    try:
-        if args.out is not None and args.out.exists() and not args.out.is_dir():
-            raise InputError(f"--out: {args.out} is a file; give a folder for the run")
-        scenario = load_scenario(args.scenario)
-        if args.stop_time is not None:
-            if not args.stop_time > scenario.start_time:
-                raise ScenarioError(f"--stop-time: {args.stop_time} must exceed start_time = {scenario.start_time}")
-            scenario = scenario.with_stop_time(args.stop_time)
-        print(f"{scenario.name}: {len(scenario.agents)} AUHs, {scenario.stop_time - scenario.start_time:g} s at "
-              f"{scenario.step_size:g} s ({scenario.algorithm})", file=sys.stderr)
-        result = run_scenario(scenario, args.out, progress=Progress(scenario.start_time, scenario.stop_time),
-                              log=lambda text: print(text, file=sys.stderr))
-    except (ScenarioError, InputError) as err:
-        return _bad_input(err)
-    if not args.no_plots:
+    if args.out is not None:
+        check_target(args.out, args.overwrite)  # before anything is built
+    scenario = load_scenario(args.scenario)
+    if _seconds("--stop-time", args.stop_time) is not None:
+        scenario = _override("--stop-time", args.stop_time, scenario.with_stop_time)
+    print(f"{scenario.name}: {len(scenario.agents)} AUHs, {scenario.stop_time - scenario.start_time:g} s at "
+          f"{scenario.step_size:g} s ({scenario.algorithm})", file=sys.stderr)
+    result = run_scenario(scenario, args.out, progress=Progress(scenario.start_time, scenario.stop_time),
+                          log=lambda text: print(text, file=sys.stderr), overwrite=args.overwrite)
+    if not args.no_plots and not (result.outcome.interrupted or interrupt_requested()):
         from .plots import plot_run
 
         try:
@@ -194,7 +273,9 @@ def report(result) -> str:
     lines = [f"run folder: {result.run_dir}"]
     if not s["complete"]:
         lines.append(f"INCOMPLETE: {s['error']}")
-        lines.append(f"results up to t = {s['time_reached']:g} s are in {result.run_dir / 'results.csv'}")
+        recorded = s.get("time_recorded")
+        recorded = s["time_reached"] if recorded is None else recorded
+        lines.append(f"results up to t = {recorded:g} s (the table's last row) are in {result.run_dir / 'results.csv'}")
     lines.append(f"wall time {s['wall_time']:.2f} s for {s['time_reached']:g} s simulated "
                  f"(real-time factor {s['real_time_factor'] or 0:.1f}x)")
     agents = list(s["agents"].values())
@@ -210,50 +291,73 @@ def report(result) -> str:
 
 
 def cmd_plot(args) -> int:
-    from .plots import plot_run
+    from .plots import PlotInputError, plot_run
 
-    if not (args.run_dir / "results.csv").is_file():
-        return _bad_input(f"{args.run_dir}: no results.csv here; give a folder written by 'auh-formation run'")
-    for path in plot_run(args.run_dir):
+    try:
+        written = plot_run(args.run_dir)
+    except PlotInputError as err:
+        return _bad_input(err)
+    for path in written:
         print(path)
     return EXIT_OK
 
 
 def cmd_export(args) -> int:
     from .export import export_scenario
-    from .scenario import ScenarioError, load_scenario, parse_scenario
+    from .scenario import load_scenario, parse_scenario
 
-    try:
-        scenario = load_scenario(args.scenario)
-        if args.step_size is not None:
+    out = _export_target(args.out, args.format, args.overwrite)
+    scenario = load_scenario(args.scenario)
+    if _seconds("--step-size", args.step_size) is not None:
+        def with_step(h):
             raw = dict(scenario.raw)
-            raw["simulation"] = {**raw.get("simulation", {}), "step_size": args.step_size,
-                                 "exchange_period": args.step_size}
-            scenario = parse_scenario(raw, scenario.source)
-        path = export_scenario(scenario, args.format, args.out)
-    except (ScenarioError, InputError) as err:
-        return _bad_input(err)
-    print(path)
+            raw["simulation"] = {**raw.get("simulation", {}), "step_size": h, "exchange_period": h}
+            return parse_scenario(raw, scenario.source)
+
+        scenario = _override("--step-size", args.step_size, with_step)
+    if args.format == "ssp":  # one file, replaced atomically by the export
+        print(export_scenario(scenario, args.format, out))
+        return EXIT_OK
+    folder = RunFolder(out, args.overwrite)  # a folder: staged, moved into place when complete
+    try:
+        written = export_scenario(scenario, args.format, folder.create())
+    except BaseException:
+        folder.discard()
+        raise
+    print(folder.publish() / written.name)
     return EXIT_OK
+
+
+def _export_target(out: Path, fmt: str, overwrite: bool) -> Path:
+    """Check ``export --out`` before anything is built: an .ssp file, or a folder (osp)."""
+    if fmt == "osp":
+        return check_target(out, overwrite)
+    if str(out).strip() == "":
+        raise RunFolderError("--out: the path is empty; give the .ssp file to write, e.g. --out formation.ssp")
+    if out.is_dir():
+        raise RunFolderError(f"--out: {out} is a folder; give the .ssp file to write")
+    if out.exists() and not overwrite:
+        raise RunFolderError(f"--out: {out} exists; give a new path, or add --overwrite to replace it")
+    check_folder(out.absolute().parent if out.exists() else nearest_folder(out, "--out"), "--out")
+    return out
 
 
 def cmd_docs(args) -> int:
     from .build import build_all
     from .fmu_docs import DOCS, generate
 
-    for path in generate(build_all(log=lambda *a: None), args.out or DOCS):
+    out = check_folder(args.out if args.out is not None else DOCS, "--out", create=True)
+    for path in generate(build_all(log=lambda *a: None), out):
         print(path)
     return EXIT_OK
 
 
 def cmd_report(args) -> int:
     from .report import build_report
-    from .scenario import ScenarioError
 
+    out = check_folder(args.out, "--out", create=True)
     try:
-        path = build_report(args.out, quick=args.quick, log=lambda text: print(text, file=sys.stderr))
-    except (ScenarioError, InputError) as err:
-        return _bad_input(err)
+        path = build_report(out, quick=args.quick, log=lambda text: print(text, file=sys.stderr))
     except RuntimeError as err:
         print(f"auh-formation: report failed: {err}", file=sys.stderr)
         return EXIT_FAILED
@@ -262,8 +366,7 @@ def cmd_report(args) -> int:
 
 
 COMMANDS = {"build": cmd_build, "validate": cmd_validate, "run": cmd_run, "plot": cmd_plot, "export": cmd_export,
-            "docs": cmd_docs,
-            "report": cmd_report}
+            "docs": cmd_docs, "report": cmd_report}
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .interrupts import interrupt_requested
 from .slave import RealBlock, SimulationError, Slave
 from .system import SystemStructure, vector
 
@@ -134,6 +135,8 @@ class Execution:
             for obs in self.observers:
                 obs.observe(0, self.start)
             for k in range(steps):
+                if interrupt_requested():  # [reliability hook] Ctrl-C ends the run between steps
+                    raise KeyboardInterrupt
                 stepping = True
                 self.step(k)
                 stepping = False

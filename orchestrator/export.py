@@ -59,8 +59,31 @@ def _xml_value(kind: str, value) -> str:
     return repr(float(value)) if kind == "Real" else str(value)
 
 
+#: Largest step at which the tools an export is for (libcosim, ecos, OMSimulator, fmpy.ssp:
+#: all step every FMU in parallel, Jacobi) keep a Gauss-Seidel scenario stable (s; D7, D25, D27).
+JACOBI_SAFE_STEP = 0.005
+
+
+def check_jacobi_step(scenario: Scenario) -> None:
+    """Refuse to export a Gauss-Seidel scenario at a step the Jacobi tools do not survive.
+
+    The paper's funnel ends at ``beta_inf = 0.03``; with Jacobi's one-step delay on ``tau``
+    it diverges at 0.01 s (``paper_lozenge`` in libcosim reaches 1e20 within 30 s, D7).
+    A scenario written for Jacobi already runs in this master as it will in the tools.
+    """
+    if scenario.algorithm == "gauss-seidel" and scenario.step_size > JACOBI_SAFE_STEP * (1 + 1e-12):
+        raise ScenarioError(
+            f"--step-size: {scenario.name} is stepped Gauss-Seidel at {scenario.step_size:g} s, but the tools an "
+            f"export is for step Jacobi, which this formation does not survive above {JACOBI_SAFE_STEP:g} s "
+            f"(docs/deviations.md D7, D27); add --step-size {JACOBI_SAFE_STEP:g}", "simulation.step_size")
+
+
 def export_scenario(scenario: Scenario, fmt: str, out: str | Path) -> Path:
-    """Write the scenario as ``fmt`` (``osp`` folder or ``ssp`` archive) at ``out``."""
+    """Write the scenario as ``fmt`` (``osp`` folder or ``ssp`` archive) at ``out``.
+
+    Raises :class:`ScenarioError` for a Gauss-Seidel scenario whose step the Jacobi tools
+    do not survive (:func:`check_jacobi_step`).
+    """
     if fmt not in FORMATS:
         raise ScenarioError(f"--format: {fmt!r} is not one of {', '.join(FORMATS)}")
     _, descriptions, system = prepare(scenario)
@@ -81,6 +104,7 @@ def _export_osp(scenario: Scenario, system: SystemStructure, descriptions, out: 
         raise ScenarioError("graph: OSP's VectorSum adds its inputs unweighted; export needs edge weights of 1")
     if scenario.exchange_every != 1:
         raise ScenarioError("simulation.exchange_period: OSP functions run every step; export needs exchange_period = step_size")
+    check_jacobi_step(scenario)  # after what OSP cannot express at all
     out.mkdir(parents=True, exist_ok=True)
     copied = {}
     for inst in system.instances:
@@ -146,6 +170,7 @@ def _export_osp(scenario: Scenario, system: SystemStructure, descriptions, out: 
 
 
 def _export_ssp(scenario: Scenario, system: SystemStructure, descriptions, out: Path) -> Path:
+    check_jacobi_step(scenario)
     starts = _initial_inputs(scenario, system, descriptions)
     variables = {role: {v.name: v for v in md.modelVariables} for role, md in descriptions.items()}
     connected = {}

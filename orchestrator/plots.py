@@ -36,13 +36,90 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
-def plot_run(run_dir: str | Path) -> list[Path]:
-    """Draw every figure the results table allows; returns the files written."""
+class PlotInputError(ValueError):
+    """A run folder cannot be plotted; ``str(err)`` names the file and the fix."""
+
+
+RERUN = "give a folder written by 'auh-formation run' (or run the scenario again)"
+
+
+def load_run(run_dir: str | Path) -> tuple[dict, dict]:
+    """``(table, summary)`` of a run folder, checked; :class:`PlotInputError` names what is wrong.
+
+    ``summary`` is ``{}`` when the folder has no summary.json.
+    """
     run_dir = Path(run_dir)
-    table = read_table(run_dir / "results.csv")
-    summary = json.loads((run_dir / "summary.json").read_text()) if (run_dir / "summary.json").exists() else {}
-    agents = list(summary.get("agents", {}) or sorted({c.split(".")[0][: -len("_plant")] for c in table if c.endswith("_plant.eta[1]")}))
-    offsets = {a: np.array(summary["agents"][a]["offset"]) if summary else np.zeros(6) for a in agents}
+    if not run_dir.is_dir():
+        raise PlotInputError(f"{run_dir}: no such folder; {RERUN}")
+    csv = run_dir / "results.csv"
+    if not csv.is_file():
+        raise PlotInputError(f"{run_dir}: no results.csv here; {RERUN}")
+    table = _read_results(csv)
+    summary = _read_summary(run_dir / "summary.json")
+    for column in ("time", "leader.eta_d[1]", "leader.eta_d[2]"):
+        if column not in table:
+            raise PlotInputError(f"{csv}: no column {column!r}; {RERUN}")
+    agents = _agents(table, summary)
+    if not agents:
+        raise PlotInputError(f"{csv}: no AUH columns (<name>_plant.eta[1..6]); {RERUN}")
+    for a in agents:
+        missing = [f"{a}_plant.eta[{j + 1}]" for j in range(6) if f"{a}_plant.eta[{j + 1}]" not in table]
+        if missing:
+            raise PlotInputError(f"{csv}: no column {missing[0]!r} for the AUH {a!r} of summary.json; {RERUN}")
+    return table, summary
+
+
+def _agents(table: dict, summary: dict) -> list[str]:
+    """The AUHs of a run: from the summary, else from the table's ``<name>_plant.eta[1]`` columns."""
+    return list(summary.get("agents", {}) or sorted({c[: -len("_plant.eta[1]")] for c in table if c.endswith("_plant.eta[1]")}))
+
+
+def _read_results(csv: Path) -> dict:
+    try:
+        with open(csv, encoding="utf-8") as f:
+            header, second = f.readline(), f.readline()
+    except (OSError, UnicodeDecodeError) as err:
+        raise PlotInputError(f"{csv}: cannot read it as text ({err}); {RERUN}") from None
+    if not header.strip():
+        raise PlotInputError(f"{csv}: the file is empty; {RERUN}")
+    if not second.strip():
+        raise PlotInputError(f"{csv}: a header but no rows (the run stopped before its first output); {RERUN}")
+    try:
+        table = read_table(csv)
+    except (ValueError, IndexError) as err:
+        raise PlotInputError(f"{csv}: not a results table ({str(err).splitlines()[0]}); {RERUN}") from None
+    n_columns = len(header.strip().split(","))
+    if len(table) != n_columns or any(len(v) == 0 for v in table.values()):
+        raise PlotInputError(f"{csv}: the rows do not match the {n_columns} header columns; {RERUN}")
+    return table
+
+
+def _read_summary(path: Path) -> dict:
+    if not path.exists():
+        return {}
+    try:
+        summary = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise PlotInputError(f"{path}: not valid JSON ({err}; truncated?); run the scenario again, or delete "
+                             "summary.json to plot the table alone") from None
+    agents = summary.get("agents") if isinstance(summary, dict) else None
+    if not isinstance(agents, dict) or not all(
+        isinstance(a, dict) and isinstance(a.get("offset"), list) and len(a["offset"]) == 6 for a in agents.values()
+    ):
+        raise PlotInputError(f"{path}: no 'agents' table with a 6-element 'offset' per AUH; run the scenario again, "
+                             "or delete summary.json to plot the table alone")
+    return summary
+
+
+def plot_run(run_dir: str | Path) -> list[Path]:
+    """Draw every figure the results table allows; returns the files written.
+
+    Raises :class:`PlotInputError` for a folder that holds no readable run (see :func:`load_run`).
+    """
+    run_dir = Path(run_dir)
+    table, summary = load_run(run_dir)
+    agents = _agents(table, summary)
+    offsets = {a: np.array(summary["agents"][a]["offset"], float) if summary else np.zeros(6) for a in agents}
     plt = _pyplot()
     written = [formation_paths(plt, table, agents, run_dir / "formation_paths.png")]
     written.append(tracking_errors(plt, table, agents, offsets, summary, run_dir / "tracking_errors.png"))

@@ -52,6 +52,7 @@ class Recorder:
         self.file = open(self.partial, "w", newline="")
         self.file.write(",".join(self.columns) + "\n")
         self.last_recorded = -1
+        self.last_time = None
         self.last_seen = None
 
     def observe(self, k: int, t: float) -> None:
@@ -67,6 +68,7 @@ class Recorder:
         self.file.write(",".join(values) + "\n")
         self.file.flush()
         self.last_recorded = k
+        self.last_time = t  # the table's last row, for the summary (time_recorded)
 
     def close(self, consistent: bool = True) -> Path:
         """Finish the table and move it into place.

@@ -77,7 +77,7 @@ def _scenario(name: str, stop: float, window=None, **changes):
 
 def _run(scenario, out: Path, log):
     log(f"  running {scenario.name} ({scenario.stop_time:g} s) -> {out}")
-    result = run_scenario(scenario, out)
+    result = run_scenario(scenario, out, overwrite=True)  # a report is redrawn whole
     if not result.complete:
         raise RuntimeError(f"{scenario.name}: {result.summary['error']}")
     return result

@@ -22,6 +22,7 @@ from auh_formation.files import atomic_write_text
 from .build import DEFAULT_BUILD_DIR, FMUS, build_specs, controller_spec
 from .execution import Execution, Outcome, TrackingMonitor
 from .recorder import Recorder
+from .run_folder import RunFolder, fresh_path
 from .scenario import Scenario, ScenarioError, load_scenario
 from .slave import SimulationError, Slave, unpack
 from .system import SystemStructure, system_structure, vector
@@ -82,8 +83,11 @@ def prepare(scenario: Scenario, build_dir: Path = DEFAULT_BUILD_DIR, log=None):
 def load_descriptions(fmus: dict[str, Path]) -> dict:
     from fmpy import read_model_description
 
+    from .fmu_files import check_fmu_file
+
     out = {}
     for role, path in fmus.items():
+        check_fmu_file(role, path)  # [reliability hook] corrupt zip, no binary: named by the user's path
         try:
             out[role] = read_model_description(str(path))
         except Exception as err:
@@ -172,19 +176,36 @@ class Session:
 
 
 def run_scenario(scenario: Scenario | str | Path, out_dir: str | Path | None = None, stop_time: float | None = None,
-                 progress=None, log=None, build_dir: Path = DEFAULT_BUILD_DIR) -> Result:
+                 progress=None, log=None, build_dir: Path = DEFAULT_BUILD_DIR, overwrite: bool = False) -> Result:
     """Run a scenario; returns a :class:`Result` (also when the simulation fails).
 
-    Raises :class:`~orchestrator.scenario.ScenarioError` or :class:`InputError` for bad
-    input found before the first step.
+    The run writes into a staging folder moved to ``out_dir`` at the end (or at the
+    failure); an existing non-empty ``out_dir`` is refused unless ``overwrite``
+    (:mod:`orchestrator.run_folder`). Raises :class:`~orchestrator.scenario.ScenarioError`,
+    :class:`InputError` or :class:`~orchestrator.run_folder.RunFolderError` for bad input
+    found before the first step, leaving no folder behind.
     """
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
     if stop_time is not None:
         scenario = scenario.with_stop_time(stop_time)
+    # [reliability hook] the run folder is checked before building and staged until the end
+    folder = RunFolder(out_dir if out_dir is not None else fresh_path(default_run_dir(scenario)), overwrite,
+                       "--out" if out_dir is not None else "out_dir")
     fmus, descriptions, system = prepare(scenario, build_dir, log)
-    run_dir = Path(out_dir) if out_dir is not None else default_run_dir(scenario)
-    run_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        return _run_in(folder, folder.create(), scenario, fmus, descriptions, system, progress, log)
+    except (ScenarioError, InputError):
+        folder.discard()  # a bad input leaves no half-made folder
+        raise
+    except BaseException:
+        if folder.staging is not None:
+            folder.publish()  # an internal failure keeps what the run wrote
+        raise
+
+
+def _run_in(folder: RunFolder, run_dir: Path, scenario: Scenario, fmus, descriptions, system, progress, log) -> Result:
+    """The body of :func:`run_scenario`, writing into the staging folder ``run_dir``."""
     fmu_log = []
 
     def on_fmu_log(instance, status, text):
@@ -215,8 +236,10 @@ def run_scenario(scenario: Scenario | str | Path, out_dir: str | Path | None = N
             session.close()
         atomic_write_text(run_dir / "fmu.log", "\n".join(fmu_log) + ("\n" if fmu_log else ""))
     summary = summarize(scenario, system, fmus, outcome, monitor, switch, violations)
+    summary["time_recorded"] = recorder.last_time  # [reliability hook] the table's last row (s)
     atomic_write_text(run_dir / "summary.json", json.dumps(summary, indent=2))
-    files = {"results": results, "summary": run_dir / "summary.json", "log": run_dir / "fmu.log"}
+    run_dir = folder.publish()
+    files = {"results": run_dir / results.name, "summary": run_dir / "summary.json", "log": run_dir / "fmu.log"}
     experience = sorted((run_dir / "experience").glob("*.json")) if (run_dir / "experience").is_dir() else []
     files["experience"] = experience
     return Result(run_dir, summary, outcome, EXIT_OK if outcome.completed else EXIT_FAILED, files)

@@ -9,9 +9,11 @@ the FMUs' modelDescriptions (parameter names, ports) are in :mod:`orchestrator.s
 from __future__ import annotations
 
 import copy
+import difflib
 import hashlib
 import json
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,10 +25,27 @@ from .graph import GraphError, adjacency_from_edges, check_adjacency
 ALGORITHMS = ("jacobi", "gauss-seidel")
 ROLES = ("leader", "plant", "controller")
 LEARNING_MODES = ("adaptive", "learn_then_experience", "experience", "off")
+TABLES = ("scenario", "simulation", "fmus", "leader", "plant", "controller", "learning", "agents", "graph")
+
+#: Bounds of the sizes (inclusive), checked before anything is built (docs/scenarios.md).
+MAX_CONTROLLER_NODES = 2000  # RBF nodes per sub-network: 12 FMU ports per node, built into the controller
+MAX_AGENTS = 64  # follower AUHs: two FMU instances each, all in this process
+MAX_STEPS = 100_000_000  # macro steps of one run (e.g. 1e5 s at 1 ms)
+#: Characters of a name that becomes part of a path (scenario name: the run folder).
+NAME_PATTERN = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*")
 
 
 class ScenarioError(ValueError):
-    """A scenario is invalid; ``str(err)`` names the file, the field and the fix."""
+    """A scenario is invalid; ``str(err)`` names the file, the field and the fix.
+
+    ``field`` (e.g. ``simulation.stop_time``) and ``detail`` (the message without file and
+    field) are set when one field is at fault, so a command-line flag that overrides the
+    field can name itself instead.
+    """
+
+    def __init__(self, message: str, field: str | None = None, detail: str | None = None):
+        super().__init__(message)
+        self.field, self.detail = field, detail if detail is not None else message
 
 
 @dataclass
@@ -99,7 +118,7 @@ class _Table:
 
     def error(self, key: str, message: str) -> ScenarioError:
         where = f"{self.path}.{key}" if self.path else key
-        return ScenarioError(f"{self.source}: {where}: {message}")
+        return ScenarioError(f"{self.source}: {where}: {message}", where, message)
 
     def get(self, key: str, kind, default=None, required: bool = False):
         self.used.add(key)
@@ -136,19 +155,36 @@ class _Table:
         return _Table(self.data.get(key, {}), f"{self.path}.{key}" if self.path else key, self.source)
 
     def finish(self) -> None:
-        unknown = sorted(set(self.data) - self.used)
+        self.refuse_unknown(self.used, "key")
+
+    def refuse_unknown(self, known, what: str) -> None:
+        """Raise for the first key not in ``known``, with a did-you-mean."""
+        unknown = sorted(set(self.data) - set(known))
         if unknown:
-            known = ", ".join(sorted(self.used))
-            raise self.error(unknown[0], f"unknown key (known keys here: {known})")
+            raise self.error(unknown[0], f"unknown {what}{did_you_mean(unknown[0], known)} "
+                                         f"(known {what}s here: {', '.join(sorted(known))})")
+
+
+def did_you_mean(word: str, known) -> str:
+    """``"; did you mean 'x'?"`` for the closest of ``known``, or ``""``."""
+    close = difflib.get_close_matches(word, sorted(known), n=1, cutoff=0.6)
+    return f"; did you mean {close[0]!r}?" if close else ""
 
 
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario file."""
     path = Path(path)
+    if str(path).strip() in ("", "."):
+        raise ScenarioError(f"scenario: {str(path)!r} is not a scenario file (an empty path?); give the path of a .toml file")
+    if path.is_dir():
+        raise ScenarioError(f"{path}: is a folder; give the path of a scenario .toml file")
     try:
-        raw = tomllib.loads(path.read_text())
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ScenarioError(f"{path}: no such scenario file") from None
+    except UnicodeDecodeError as err:
+        raise ScenarioError(f"{path}: not UTF-8 text (byte {err.object[err.start]:#04x} at offset {err.start}); "
+                            "save the scenario file as UTF-8") from None
     except OSError as err:
         raise ScenarioError(f"{path}: cannot read: {err.strerror}") from None
     except tomllib.TOMLDecodeError as err:
@@ -161,9 +197,13 @@ def parse_scenario(raw: dict, source: Path | None = None) -> Scenario:
     label = str(source) if source else "<scenario>"
     base = source.parent if source else Path.cwd()
     top = _Table(copy.deepcopy(raw), "", label)
+    top.refuse_unknown(TABLES, "table")  # first: a misspelt [simulaton] is not a missing stop_time
 
     meta = top.table("scenario")
     name = meta.get("name", str, source.stem if source else "scenario")
+    if not NAME_PATTERN.fullmatch(name) or ".." in name:
+        raise meta.error("name", f"{name!r} names the run folder: use letters, digits, '_', '-' and '.' only "
+                                 "(no path separators, no '..', not starting with '.')")
     description = meta.get("description", str, "")
     meta.finish()
 
@@ -183,6 +223,10 @@ def parse_scenario(raw: dict, source: Path | None = None) -> Scenario:
     algorithm = sim.get("algorithm", str, "jacobi")
     if algorithm not in ALGORITHMS:
         raise sim.error("algorithm", f"{algorithm!r} is not one of {', '.join(ALGORITHMS)}")
+    steps = round((stop - start) / h)
+    if steps > MAX_STEPS:
+        raise sim.error("stop_time", f"(stop_time - start_time) / step_size = {steps} steps is more than the "
+                                     f"{MAX_STEPS} a run may have; shorten the run or raise step_size")
     sim.finish()
 
     fmus_table = top.table("fmus")
@@ -197,8 +241,9 @@ def parse_scenario(raw: dict, source: Path | None = None) -> Scenario:
                 raise fmus_table.error(role, f"no FMU at {fmu}; give the path of an .fmu file or \"builtin\"")
             fmus[role] = fmu
     nodes = fmus_table.get("controller_nodes", float, 200.0)
-    if nodes != int(nodes) or nodes < 1:
-        raise fmus_table.error("controller_nodes", f"must be a whole number >= 1, got {nodes:g}")
+    if nodes != int(nodes) or not 1 <= nodes <= MAX_CONTROLLER_NODES:
+        raise fmus_table.error("controller_nodes", f"must be a whole number from 1 to {MAX_CONTROLLER_NODES}, "
+                                                   f"got {nodes:g}")
     if nodes != 200 and fmus["controller"] is not None:
         raise fmus_table.error("controller_nodes", "applies to the built-in controller only (a user FMU fixes its own size)")
     fmus_table.finish()
@@ -208,6 +253,7 @@ def parse_scenario(raw: dict, source: Path | None = None) -> Scenario:
         section = top.table(role)
         sections[role] = _parameters(section, "parameters")
         section.finish()
+    _resolve_table_file(sections["leader"], fmus["leader"] is None, base, label)
 
     learning = top.table("learning")
     controller = sections["controller"]
@@ -229,6 +275,8 @@ def parse_scenario(raw: dict, source: Path | None = None) -> Scenario:
     agents_raw = top.get("agents", list, required=True)
     if not agents_raw:
         raise top.error("agents", "needs at least one agent")
+    if len(agents_raw) > MAX_AGENTS:
+        raise top.error("agents", f"{len(agents_raw)} agents is more than the {MAX_AGENTS} a scenario may have")
     agents = []
     for i, item in enumerate(agents_raw):
         a = _Table(item, f"agents[{i}]", label)
@@ -330,6 +378,31 @@ def _is_parameter_value(value) -> bool:
     if isinstance(value, list):
         return all(_is_parameter_value(v) and not isinstance(v, (str, bool)) for v in value)
     return False
+
+
+def _resolve_table_file(leader: dict, builtin: bool, base: Path, label: str) -> None:
+    """Make ``leader.parameters.table_file`` absolute: relative to the scenario file (docs/scenarios.md).
+
+    A bare name of a table shipped in the built-in leader's resources stays as it is
+    (the FMU looks it up in its resources).
+    """
+    value = leader.get("table_file")
+    if value is None:
+        return
+    if not isinstance(value, str) or not value.strip():
+        raise ScenarioError(f"{label}: leader.parameters.table_file: expected the path of a CSV file, got {value!r}",
+                            "leader.parameters.table_file")
+    path = base / value
+    if path.is_file():
+        leader["table_file"] = str(path.resolve())
+        return
+    from .build import FMU_SOURCES  # the built-in leader's resources
+
+    if builtin and Path(value).name == value and (FMU_SOURCES / "leader" / "resources" / value).is_file():
+        return
+    raise ScenarioError(f"{label}: leader.parameters.table_file: no file {path} (relative paths are relative to the "
+                        "scenario file); give the path of a CSV file time,x,y,z,phi,theta,psi",
+                        "leader.parameters.table_file")
 
 
 def _experience_path(value: str | None, agent: str, base: Path) -> Path | None:

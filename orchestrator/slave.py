@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import collections
 import math
+import re
 from ctypes import POINTER, c_double
 
 import numpy as np
@@ -47,6 +48,25 @@ def unpack(fmu_path) -> str:
         atexit.register(shutil.rmtree, folder, True)
         _UNPACKED[digest] = extract(str(fmu_path), unzipdir=folder)
     return _UNPACKED[digest]
+
+
+_PYTHONFMU_FATAL = re.compile(r"Fatal py exception encountered:\s*(?:\[(\w+)\])?\s*(?:PyObject_\w+)?\s*(.*)", re.S)
+
+
+def pythonfmu_tail(text: str, reported: bool) -> str | None:
+    """A log message without pythonfmu's "Fatal py exception encountered ... unknown error".
+
+    pythonfmu adds that message whenever a Python exception leaves the slave; our slaves
+    log the reason first (``fmi_ports.fail``). Returns ``None`` (drop it) when the instance
+    has already ``reported`` an error, else the call and the exception's text, if any.
+    """
+    match = _PYTHONFMU_FATAL.search(text)
+    if match is None:
+        return text
+    if reported:
+        return None
+    call, detail = match.group(1) or "an FMI call", match.group(2).strip().strip('"')
+    return f"{call}: {detail}" if detail and detail != "unknown error" else f"a Python exception ended {call}"
 
 
 class SimulationError(RuntimeError):
@@ -245,6 +265,10 @@ class Slave:
 
     def _on_log(self, env, instance, status, category, message):
         text = message.decode("utf-8", "replace") if message else ""
+        # [reliability hook] pythonfmu's generic tail after the FMU's own error message
+        text = pythonfmu_tail(text, any(s >= 3 for s, _ in self.messages))
+        if text is None:
+            return
         self.messages.append((status, text))
         if self._log is not None:
             self._log(self.name, status_name(status), text)

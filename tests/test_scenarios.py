@@ -49,7 +49,7 @@ def use_adjacency(matrix):
 
 CASES = [
     ("unknown key", set_path("simulation", "stepsize", value=0.01), "simulation.stepsize: unknown key"),
-    ("unknown top-level key", set_path("solver", value={"x": 1}), "solver: unknown key"),
+    ("unknown top-level table", set_path("solver", value={"x": 1}), "solver: unknown table"),
     ("wrong type", set_path("simulation", "step_size", value="0.01"), "simulation.step_size: expected a number"),
     ("vector size", agent(1, "offset", [5.0, 0.0]), r"agents\[1\].offset: expected 6 numbers"),
     ("non-symmetric adjacency", use_adjacency([[0, 1, 1, 0], [1, 0, 0, 1], [0, 0, 0, 1], [0, 1, 1, 0]]),
@@ -139,4 +139,4 @@ def test_an_fmu_without_a_binary_for_this_platform_is_bad_input(tmp_path, capsys
     path = variant(tmp_path, set_path("fmus", "plant", value=str(broken)))
     assert main(["validate", path]) == 2
     err = capsys.readouterr().err
-    assert "cannot load" in err and "Traceback" not in err
+    assert "no binary for this platform" in err and str(broken) in err and "Traceback" not in err  # the user's FMU

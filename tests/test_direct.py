@@ -1,4 +1,4 @@
-"""The co-simulation reproduces the same maths run without FMI (orchestrator.direct)."""
+"""The co-simulation reproduces the same maths run without FMI (orchestrator.formation.direct)."""
 
 import tomllib
 

@@ -136,7 +136,9 @@ class Formation:
 
     def check_initial_funnel(self, execution) -> None:
         """|e1(t0)| < beta_0 per DOF, named by scenario field (the funnel at t0 <= beta_0; the
-        controller itself checks beta(t0) when it initializes). Runs in Initialization Mode."""
+        controller itself checks beta(t0) when it initializes). Runs in Initialization Mode, after
+        taking the leader and the plants out of it (an FMU refusing its parameters says so first)."""
+        execution.leave_initialization(["leader"] + [a.plant for a in self.agents])
         for i, agent in enumerate(self.agents):
             if not execution.has(agent.controller, "beta_0[1]"):
                 continue

@@ -119,9 +119,19 @@ class Execution:
         self.algorithm.initialize(t0)
         if check is not None:
             check(self)
-        for name in self.algorithm.order:
-            self.slaves[name].exit_initialization(t0)
+        self.leave_initialization(self.algorithm.order)
         self.initialized = True
+
+    def leave_initialization(self, simulators) -> None:
+        """Take these simulators out of Initialization Mode now (those still in it), in this order.
+
+        A ``check`` may do so for the sources it reads, so that an FMU refusing its parameters
+        says so itself before the check judges its outputs.
+        """
+        for name in simulators:
+            slave = self.slaves[name]
+            if not slave.initialized:
+                slave.exit_initialization(self.start_time)
 
     def add_observer(self, observer) -> None:
         """``observer.observe(k, t)`` is called after every completed step (and at k = 0)."""

@@ -15,6 +15,8 @@ process without one FMU's modules standing in for another's.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import hashlib
 import json
 import os
@@ -36,6 +38,7 @@ FMU_SOURCES = REPO / "fmus"
 CORE_PACKAGE = Path(auh_formation.__file__).resolve().parent
 DEFAULT_BUILD_DIR = Path(os.environ.get("AUH_FORMATION_BUILD_DIR", REPO / "build" / "fmus"))
 STAMPS = ".build-stamps.json"
+LOCK = ".build.lock"
 
 #: What the FMU needs from the host's Python (read by ``pythonfmu deploy``).
 REQUIREMENTS = "numpy>=1.24\nscipy>=1.10\n"
@@ -147,6 +150,27 @@ def build_specs(out_dir: Path | str, specs, force: bool = False, log=print) -> d
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    with build_lock(out_dir):
+        return _build_locked(out_dir, specs, force, log)
+
+
+@contextlib.contextmanager
+def build_lock(out_dir: Path):
+    """Hold an exclusive ``fcntl.flock`` on ``out_dir/.build.lock``.
+
+    Several processes (the workers of a campaign) may build into one folder at once: the
+    first builds, the others wait and then find the hash stamps up to date. The kernel
+    drops the lock when its holder dies, so a killed build never blocks the next.
+    """
+    with open(out_dir / LOCK, "a") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def _build_locked(out_dir: Path, specs, force: bool, log) -> dict[str, Path]:
     stamps_file = out_dir / STAMPS
     stamps = json.loads(stamps_file.read_text()) if stamps_file.exists() else {}
     built = {}

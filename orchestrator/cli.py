@@ -97,6 +97,19 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, default=Path("report"), help="output folder (default: report)")
     p.add_argument("--quick", action="store_true", help="shortened runs (for tests); the numbers are not the paper's")
 
+    p = sub.add_parser("sweep", help="run a campaign (parameter grid, Monte Carlo) on Dask",
+                       description="Run every case of a sweep file on a Dask cluster and gather campaign.csv, the cases' "
+                                   "summaries and the campaign figures (docs/campaigns.md).")
+    p.add_argument("sweep", type=Path, help="sweep TOML file")
+    p.add_argument("--out", type=Path, default=None, help="campaign folder (default: campaigns/<sweep name>)")
+    engine = p.add_mutually_exclusive_group()
+    engine.add_argument("--workers", type=int, default=None, metavar="K",
+                        help="worker processes of the local cluster (default: the core count)")
+    engine.add_argument("--scheduler", default=None, metavar="ADDRESS", help="an existing Dask scheduler, e.g. tcp://host:8786")
+    p.add_argument("--resume", action="store_true", help="run only the cases the campaign folder does not have yet")
+    p.add_argument("--keep-tables", action="store_true", help="keep every case's results.csv")
+    p.add_argument("--no-plots", action="store_true", help="do not draw the campaign figures")
+
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help()
@@ -261,9 +274,25 @@ def cmd_report(args) -> int:
     return EXIT_OK
 
 
+def cmd_sweep(args) -> int:
+    from .campaign import run_campaign
+    from .sweep_file import SweepError
+
+    if args.workers is not None and args.workers < 1:
+        return _bad_input(f"--workers: {args.workers} must be >= 1")
+    try:
+        result = run_campaign(args.sweep, args.out, workers=args.workers, scheduler=args.scheduler, resume=args.resume,
+                              keep_tables=args.keep_tables, plots=not args.no_plots)
+    except SweepError as err:
+        return _bad_input(err)
+    counts = {s: sum(r["status"] == s for r in result.rows) for s in ("ok", "failed", "interrupted")}
+    print(f"{result.files['csv']}: {counts['ok']} ok, {counts['failed']} failed, {counts['interrupted']} interrupted")
+    return result.exit_code
+
+
 COMMANDS = {"build": cmd_build, "validate": cmd_validate, "run": cmd_run, "plot": cmd_plot, "export": cmd_export,
             "docs": cmd_docs,
-            "report": cmd_report}
+            "report": cmd_report, "sweep": cmd_sweep}
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -12,6 +12,7 @@ import copy
 import hashlib
 import json
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -336,3 +337,66 @@ def _experience_path(value: str | None, agent: str, base: Path) -> Path | None:
     if not value:
         return None
     return (base / value.replace("{name}", agent)).resolve()
+
+
+_SEGMENT = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)((?:\[\d+\])*)$")
+
+
+def parse_path(path: str) -> list[str | int]:
+    """Split a dotted scenario path into keys and list indices.
+
+    ``"agents[1].eta0[0]"`` -> ``["agents", 1, "eta0", 0]`` (indices from 0, as the
+    scenario errors count them). Raises :class:`ScenarioError` naming the path.
+    """
+    if not isinstance(path, str) or not path:
+        raise ScenarioError(f"override path {path!r}: expected a dotted field such as controller.parameters.Gamma")
+    steps: list[str | int] = []
+    for segment in path.split("."):
+        match = _SEGMENT.match(segment)
+        if match is None:
+            raise ScenarioError(f"override path {path!r}: {segment!r} is not a key or key[index] (e.g. agents[1].eta0)")
+        steps.append(match.group(1))
+        steps += [int(i) for i in re.findall(r"\[(\d+)\]", match.group(2))]
+    return steps
+
+
+def with_overrides(scenario: Scenario, overrides: dict[str, object]) -> Scenario:
+    """A new scenario: ``scenario.raw`` deep-copied, each ``{dotted_path: value}`` set, re-parsed.
+
+    Missing tables and keys on the way are created (``controller.parameters.Gamma`` in a
+    scenario without a ``Gamma``); list indices must exist. The result is validated like
+    a scenario file, so a misspelt key fails there, naming the field.
+
+    Raises
+    ------
+    ScenarioError
+        A path that is malformed, indexes past a list's end, or walks through a value
+        that is not a table or an array; or an invalid resulting scenario.
+    """
+    raw = copy.deepcopy(scenario.raw)
+    for path, value in overrides.items():
+        steps = parse_path(path)
+        node = raw
+        for depth, key in enumerate(steps):
+            last = depth == len(steps) - 1
+            where = _path_text(steps[:depth]) or "the scenario"
+            if isinstance(key, int):
+                if not isinstance(node, list):
+                    raise ScenarioError(f"override path {path!r}: {where} is not an array, cannot take [{key}]")
+                if key >= len(node):
+                    raise ScenarioError(f"override path {path!r}: {where} has {len(node)} entries (indices 0 to "
+                                        f"{len(node) - 1}), no [{key}]")
+            elif not isinstance(node, dict):
+                raise ScenarioError(f"override path {path!r}: {where} is a {type(node).__name__}, not a table, cannot "
+                                    f"hold {key!r}")
+            if last:
+                node[key] = copy.deepcopy(value)
+            else:
+                if isinstance(key, str) and key not in node:
+                    node[key] = [] if isinstance(steps[depth + 1], int) else {}
+                node = node[key]
+    return parse_scenario(raw, scenario.source)
+
+
+def _path_text(steps: list[str | int]) -> str:
+    return "".join(f"[{s}]" if isinstance(s, int) else (f".{s}" if i else s) for i, s in enumerate(steps))

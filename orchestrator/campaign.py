@@ -1,0 +1,399 @@
+"""Campaigns: every case of a sweep file run on Dask, gathered into one table.
+
+``run_campaign(sweep_path, out_dir, ...)`` is the API behind ``auh-formation sweep``:
+
+1. The sweep file is parsed and expanded (:mod:`orchestrator.sweep_file`); every case's
+   scenario is built with :func:`~orchestrator.scenario.with_overrides` and checked
+   against the FMUs' modelDescriptions before anything runs (a bad case is bad input).
+2. The cases are submitted to a ``distributed`` cluster (a ``LocalCluster`` of one-thread
+   worker processes, or an existing scheduler). Each runs
+   :func:`orchestrator.runner.run_scenario` in a worker's own temporary folder and sends
+   back its summary (and its results table with ``keep_tables``), so workers on other
+   machines need no shared file system.
+3. The client writes ``DIR/cases/<id>/summary.json`` and rewrites ``DIR/campaign.csv``
+   atomically after every case, so an interrupted campaign loses no finished case.
+
+A case that fails (bad initialization, FMU error, divergence) is recorded with its error.
+A case whose worker dies is submitted once more (Dask replaces the worker), then recorded
+as failed.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import shutil
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from auh_formation.files import atomic_write_text
+
+# The project's scenario and run API, in one place (see the module docstring).
+from .runner import InputError, load_descriptions, resolve_fmus, run_scenario
+from .scenario import Scenario, ScenarioError, load_scenario, parse_scenario, with_overrides
+from .sweep_file import Case, Sweep, SweepError, expand, load_sweep
+from .system import system_structure
+
+DONE = ("ok", "failed")  # statuses a resume does not run again
+DOFS = 6
+STATE_FILE = "campaign.json"
+
+
+@dataclass
+class Plan:
+    """A validated campaign: the sweep, its cases and each case's scenario."""
+
+    sweep: Sweep
+    base: Scenario
+    cases: list[Case]
+    scenarios: dict[str, Scenario] = field(repr=False)
+
+
+@dataclass
+class CampaignResult:
+    """What a campaign produced; ``rows`` by case id in case order."""
+
+    out_dir: Path
+    rows: list[dict]
+    interrupted: bool
+    files: dict
+
+    @property
+    def exit_code(self) -> int:
+        """0 when every case is ok, 1 when any failed or the campaign was interrupted."""
+        return 0 if not self.interrupted and all(r["status"] == "ok" for r in self.rows) else 1
+
+
+# -- planning ------------------------------------------------------------------
+def plan_campaign(sweep_path: str | Path) -> Plan:
+    """Parse the sweep and validate every case's scenario (no FMU is stepped).
+
+    Raises
+    ------
+    SweepError
+        Naming the sweep file, the case (id and values) and the field.
+    """
+    sweep = load_sweep(sweep_path)
+    try:
+        base = load_scenario(sweep.base)
+    except ScenarioError as err:
+        raise SweepError(f"{sweep.source}: base: {err}") from None
+    cases = expand(sweep, base.raw)
+    seeded = "network" in base.raw  # the scenario's own random source, if it has one (D28)
+    scenarios, descriptions = {}, {}
+    for case in cases:
+        overrides = case.overrides | ({"network.seed": case.seed} if seeded else {})
+        try:
+            scenario = with_overrides(base, overrides)
+            fmus = resolve_fmus(scenario, log=lambda *a: None)
+            key = tuple(sorted((role, str(p)) for role, p in fmus.items()))
+            if key not in descriptions:
+                descriptions[key] = load_descriptions(fmus)
+            system_structure(scenario, fmus, descriptions[key])
+        except ScenarioError as err:
+            raise SweepError(f"{sweep.source}: case {case.id} ({_describe(case.values)}): {err}") from None
+        scenarios[case.id] = scenario
+    return Plan(sweep, base, cases, scenarios)
+
+
+def _describe(values: dict) -> str:
+    return ", ".join(f"{k} = {v!r}" for k, v in values.items())
+
+
+# -- one case, in a worker -----------------------------------------------------
+def run_case(job: dict) -> dict:
+    """Run one case (in a worker process); never raises for a failing case.
+
+    Parameters
+    ----------
+    job : dict
+        ``raw`` and ``source`` (the case's scenario), ``keep_tables`` (bool).
+
+    Returns
+    -------
+    dict
+        ``status`` (``ok`` | ``failed`` | ``interrupted``), ``error`` (str or None),
+        ``summary`` (the run's summary dict, or None if it failed before the first step),
+        ``table`` (results.csv text with ``keep_tables``), ``wall_time`` (s, set-up included).
+    """
+    wall0 = time.perf_counter()
+    folder = tempfile.mkdtemp(prefix="auh_case_")
+    summary = table = None
+    try:
+        scenario = parse_scenario(job["raw"], Path(job["source"]) if job["source"] else None)
+        result = run_scenario(scenario, out_dir=folder)
+        summary = result.summary
+        status = "ok" if summary["complete"] else "interrupted" if summary["interrupted"] else "failed"
+        error = summary["error"]
+        if job["keep_tables"] and result.files.get("results") is not None:
+            table = Path(result.files["results"]).read_text()
+    except (ScenarioError, InputError) as err:
+        status, error = "failed", str(err)
+    except Exception as err:  # an FMU or library error must not stop the campaign
+        status, error = "failed", f"{type(err).__name__}: {err}"
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+    return {"status": status, "error": error, "summary": summary, "table": table,
+            "wall_time": time.perf_counter() - wall0, "host": os.uname().nodename}
+
+
+def job_for(scenario: Scenario, keep_tables: bool) -> dict:
+    """The picklable description of a case that :func:`run_case` needs."""
+    return {"raw": scenario.raw, "source": str(scenario.source) if scenario.source else None, "keep_tables": keep_tables}
+
+
+# -- rows of campaign.csv ------------------------------------------------------
+def metrics(summary: dict | None) -> dict:
+    """The campaign.csv figures of one run summary.
+
+    ``e_tf_j``: the largest ``|e1_j|`` after ``t_f`` over the agents (m for j = 1-3, rad
+    for 4-6), empty if the run did not pass every agent's ``t_f``; ``e_max_j``: the same
+    over the whole run; ``funnel_violations``: summed over the agents; ``switch_time``:
+    the latest switch to experience (s); ``network.*``: the numbers of the summary's
+    ``network`` object, when it has one.
+    """
+    out = {f"e_tf_{j + 1}": None for j in range(DOFS)} | {f"e_max_{j + 1}": None for j in range(DOFS)}
+    out |= {"funnel_violations": None, "switch_time": None}
+    if not summary or not summary.get("agents"):
+        return out
+    agents = list(summary["agents"].values())
+    past_tf = all(a["t_f"] is not None and summary["time_reached"] > a["t_f"] for a in agents)
+    for j in range(DOFS):
+        out[f"e_max_{j + 1}"] = max(a["max_abs_error"][j] for a in agents)
+        if past_tf:
+            out[f"e_tf_{j + 1}"] = max(a["max_abs_error_after_tf"][j] for a in agents)
+    violations = [a["funnel_violations"] for a in agents]
+    out["funnel_violations"] = None if None in violations else sum(violations)
+    switches = [a["switch_time"] for a in agents if a["switch_time"] is not None]
+    out["switch_time"] = max(switches) if switches else None
+    if isinstance(summary.get("network"), dict):
+        out |= _flatten(summary["network"], "network")
+    return out
+
+
+def _flatten(data: dict, prefix: str) -> dict:
+    out = {}
+    for key, value in data.items():
+        name = f"{prefix}.{key}"
+        if isinstance(value, dict):
+            out |= _flatten(value, name)
+        elif isinstance(value, (bool, int, float)) or value is None:
+            out[name] = int(value) if isinstance(value, bool) else value
+    return out
+
+
+def make_row(case: Case, record: dict | None) -> dict:
+    """One campaign.csv row; ``record`` is a case's ``campaign`` record or None (not run)."""
+    row = {"id": case.id, "index": case.index} | dict(case.values) | {"seed": case.seed}
+    if record is None:
+        return row | {"status": "interrupted"} | metrics(None) | {"error": "not run (campaign interrupted)",
+                                                                   "wall_time": None}
+    return row | {"status": record["status"]} | metrics(record["summary"]) | {"error": record["error"],
+                                                                              "wall_time": record["wall_time"]}
+
+
+def csv_text(rows: list[dict], value_columns: list[str]) -> str:
+    """campaign.csv: fixed columns, the swept values, figures, ``error``; ``wall_time`` last.
+
+    Every column but the last is deterministic (same sweep, same bytes). Floats are written
+    with ``repr`` (round-trip exact), missing values as empty fields, arrays as JSON.
+    """
+    fixed = ["id", "index", *value_columns, "seed", "status"]
+    extra = sorted({k for r in rows for k in r if k.startswith("network.")})
+    figures = [k for k in metrics(None)] + extra
+    columns = fixed + figures + ["error", "wall_time"]
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(columns)
+    for row in rows:
+        writer.writerow([_cell(row.get(c)) for c in columns])
+    return buffer.getvalue()
+
+
+def _cell(value) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, float):
+        return repr(value) if math.isfinite(value) else str(value)
+    if isinstance(value, (list, dict)):
+        return json.dumps(value)
+    return str(value)
+
+
+# -- the campaign ----------------------------------------------------------------
+class ProgressLine:
+    """Cases done, failed, left and the ETA on one stderr line."""
+
+    def __init__(self, total: int, already: int, stream=sys.stderr):
+        self.total, self.already, self.stream = total, already, stream
+        self.wall0 = time.perf_counter()
+        self.tty = stream.isatty()
+
+    def __call__(self, rows: dict) -> None:
+        done = sum(r["status"] == "ok" for r in rows.values())
+        failed = sum(r["status"] == "failed" for r in rows.values())
+        left = self.total - done - failed
+        ran = done + failed - self.already
+        wall = time.perf_counter() - self.wall0
+        eta = f"{wall / ran * left:.0f} s" if ran > 0 else "?"
+        line = f"cases: {done} done, {failed} failed, {left} left of {self.total}   wall {wall:.0f} s   ETA {eta}"
+        self.stream.write(("\r" + line + ("\n" if left == 0 else "")) if self.tty else line + "\n")
+        self.stream.flush()
+
+
+def run_campaign(sweep_path: str | Path, out_dir: str | Path | None = None, workers: int | None = None,
+                 scheduler: str | None = None, resume: bool = False, keep_tables: bool = False, plots: bool = True,
+                 log=None, task=run_case) -> CampaignResult:
+    """Run (or resume) a campaign; see the module docstring.
+
+    ``task`` is the function the workers run for a job (:func:`run_case`; a replacement
+    must be importable by the workers). Raises :class:`SweepError` for bad input found
+    before the first case runs.
+    """
+    log = log or (lambda text: print(text, file=sys.stderr))
+    plan = plan_campaign(sweep_path)
+    out = Path(out_dir) if out_dir is not None else Path("campaigns") / plan.sweep.name
+    records = _open_out_dir(out, plan, resume)
+    rows = {c.id: make_row(c, records[c.id]) for c in plan.cases if c.id in records}
+    todo = [c for c in plan.cases if c.id not in records]
+    log(f"{plan.sweep.name}: {len(plan.cases)} cases ({len(rows)} done before), output in {out}")
+    interrupted = False
+    files = {"csv": out / "campaign.csv"}
+    try:
+        if todo:
+            interrupted = _execute(plan, todo, out, rows, workers, scheduler, keep_tables, log, task)
+    finally:
+        all_rows = [rows.get(c.id) or make_row(c, None) for c in plan.cases]
+        atomic_write_text(files["csv"], csv_text(all_rows, _value_columns(plan)))
+    if plots and not interrupted:
+        from .campaign_plots import plot_campaign
+
+        try:
+            files["plots"] = plot_campaign(out, plan.sweep, all_rows)
+        except Exception as err:  # a figure must never lose the results
+            log(f"auh-formation: warning: campaign plots failed: {err}")
+    return CampaignResult(out, all_rows, interrupted, files)
+
+
+def _value_columns(plan: Plan) -> list[str]:
+    return [a.path for a in plan.sweep.axes] + [d.path for d in plan.sweep.draws]
+
+
+def _open_out_dir(out: Path, plan: Plan, resume: bool) -> dict[str, dict]:
+    """Check or create the campaign folder; the finished cases' records by id (resume)."""
+    state_file = out / STATE_FILE
+    state = {"sweep": str(plan.sweep.source), "sweep_hash": plan.sweep.hash, "base_hash": plan.base.hash,
+             "cases": len(plan.cases)}
+    if out.exists() and not out.is_dir():
+        raise SweepError(f"--out: {out} is a file; give a folder for the campaign")
+    if not resume:
+        if state_file.exists() or (out / "campaign.csv").exists():
+            raise SweepError(f"--out: {out} already holds a campaign; pass --resume to finish it or choose another --out")
+        atomic_write_text(state_file, json.dumps(state, indent=2))
+        return {}
+    if not state_file.is_file():
+        raise SweepError(f"--resume: {out} holds no campaign ({STATE_FILE} missing); run without --resume first")
+    try:
+        old = json.loads(state_file.read_text())
+    except (OSError, ValueError) as err:
+        raise SweepError(f"--resume: {state_file} is unreadable ({err}); start a new campaign in another --out") from None
+    for key, what in (("sweep_hash", "sweep file"), ("base_hash", "base scenario")):
+        if old.get(key) != state[key]:
+            raise SweepError(f"--resume: the {what} changed since {out} was started (hash {str(old.get(key))[:12]} "
+                             f"then, {state[key][:12]} now); resume with the same file or choose another --out")
+    records = {}
+    for case in plan.cases:
+        record = _read_record(out / "cases" / case.id / "summary.json")
+        if record is not None and record["status"] in DONE:
+            records[case.id] = record
+    return records
+
+
+def _read_record(path: Path) -> dict | None:
+    try:
+        return json.loads(path.read_text()).get("campaign")
+    except (OSError, ValueError, AttributeError):
+        return None  # missing or half-written: run the case again
+
+
+def _write_case(out: Path, case: Case, result: dict) -> dict:
+    """Write ``cases/<id>/summary.json`` (the run's summary plus a ``campaign`` record)."""
+    folder = out / "cases" / case.id
+    record = {"id": case.id, "index": case.index, "values": case.values, "seed": case.seed,
+              "status": result["status"], "error": result["error"], "wall_time": result["wall_time"],
+              "host": result.get("host"), "summary": result["summary"]}
+    summary = dict(result["summary"] or {"complete": False, "error": result["error"]})
+    summary["campaign"] = record
+    if result.get("table") is not None:
+        atomic_write_text(folder / "results.csv", result["table"])
+    atomic_write_text(folder / "summary.json", json.dumps(summary, indent=2))
+    return record
+
+
+def _execute(plan: Plan, todo: list[Case], out: Path, rows: dict, workers, scheduler, keep_tables, log, task) -> bool:
+    """Submit ``todo``, gather results into ``rows``; True if interrupted (Ctrl-C)."""
+    import dask
+    from distributed import Client, LocalCluster, as_completed
+
+    cluster = None
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):  # we retry a dead worker's case once
+        try:
+            if scheduler is None:
+                cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True)
+                client = Client(cluster)
+            else:
+                client = Client(scheduler, timeout="15s")
+        except (OSError, TimeoutError) as err:
+            raise SweepError(f"--scheduler: cannot reach {scheduler}: {err}; start one with 'dask scheduler'") from None
+    progress = ProgressLine(len(plan.cases), len(rows))
+    try:
+        log(f"dashboard: {client.dashboard_link}")
+        attempts = {c.id: 0 for c in todo}
+        futures = {}
+        by_id = {c.id: c for c in todo}
+
+        def submit(case: Case):
+            attempts[case.id] += 1
+            future = client.submit(task, job_for(plan.scenarios[case.id], keep_tables), pure=False,
+                                   key=f"{case.id}-{plan.sweep.hash[:8]}-try{attempts[case.id]}-{time.time_ns()}")
+            futures[future] = case.id
+            return future
+
+        pending = as_completed([submit(c) for c in todo])
+        try:
+            for future in pending:
+                case = by_id[futures.pop(future)]
+                try:
+                    result = future.result()
+                except Exception as err:  # the worker died (KilledWorker) or the task could not run
+                    if attempts[case.id] < 2 and _worker_lost(err):
+                        log(f"{case.id}: worker lost ({type(err).__name__}); retrying once")
+                        pending.add(submit(case))
+                        continue
+                    result = {"status": "failed", "error": f"{type(err).__name__}: {err} (attempts: {attempts[case.id]})",
+                              "summary": None, "table": None, "wall_time": None}
+                rows[case.id] = make_row(case, _write_case(out, case, result))
+                atomic_write_text(out / "campaign.csv",
+                                  csv_text([rows.get(c.id) or make_row(c, None) for c in plan.cases], _value_columns(plan)))
+                progress(rows)
+        except KeyboardInterrupt:
+            log("auh-formation: interrupted; finished cases kept, campaign.csv written")
+            client.cancel(list(futures))
+            return True
+        return False
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def _worker_lost(err: Exception) -> bool:
+    from distributed.scheduler import KilledWorker
+
+    return isinstance(err, KilledWorker) or type(err).__name__ in ("CommClosedError", "FutureCancelledError")

@@ -188,12 +188,13 @@ def _flatten(data: dict, prefix: str) -> dict:
     return out
 
 
-def make_row(case: Case, record: dict | None) -> dict:
-    """One campaign.csv row; ``record`` is a case's ``campaign`` record or None (not run)."""
+def make_row(case: Case, record: dict | None, unfinished: str = "interrupted") -> dict:
+    """One campaign.csv row; ``record`` is a case's ``campaign`` record, or None for a case
+    without a result, whose status is ``unfinished`` (``pending`` while the campaign runs)."""
     row = {"id": case.id, "index": case.index} | dict(case.values) | {"seed": case.seed}
     if record is None:
-        return row | {"status": "interrupted"} | metrics(None) | {"error": "not run (campaign interrupted)",
-                                                                   "wall_time": None}
+        why = "not run yet" if unfinished == "pending" else "not run (campaign interrupted)"
+        return row | {"status": unfinished} | metrics(None) | {"error": why, "wall_time": None}
     return row | {"status": record["status"]} | metrics(record["summary"]) | {"error": record["error"],
                                                                               "wall_time": record["wall_time"]}
 
@@ -379,8 +380,8 @@ def _execute(plan: Plan, todo: list[Case], out: Path, rows: dict, workers, sched
                     result = {"status": "failed", "error": f"{type(err).__name__}: {err} (attempts: {attempts[case.id]})",
                               "summary": None, "table": None, "wall_time": None}
                 rows[case.id] = make_row(case, _write_case(out, case, result))
-                atomic_write_text(out / "campaign.csv",
-                                  csv_text([rows.get(c.id) or make_row(c, None) for c in plan.cases], _value_columns(plan)))
+                atomic_write_text(out / "campaign.csv", csv_text([rows.get(c.id) or make_row(c, None, "pending")
+                                                                  for c in plan.cases], _value_columns(plan)))
                 progress(rows)
         except KeyboardInterrupt:
             log("auh-formation: interrupted; finished cases kept, campaign.csv written")

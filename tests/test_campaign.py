@@ -1,0 +1,374 @@
+"""Campaigns (issue 13): scenario overrides, sweep files, the Dask engine, resume, the build lock.
+
+The cluster tests run a 4-case sweep of ``two_auh`` shortened to 0.5 s: one axis (the
+starboard AUH's initial x, 20 m or 26 m; 26 m puts its initial error of 6 m outside the
+funnel beta_0 = 5 m, so those cases fail at initialization) times two Monte Carlo runs
+drawing the disturbance gain.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from orchestrator import campaign
+from orchestrator.cli import main
+from orchestrator.runner import run_scenario
+from orchestrator.scenario import ScenarioError, load_scenario, parse_path, with_overrides
+from orchestrator.sweep_file import SweepError, case_seed, expand, load_sweep
+
+ROOT = Path(__file__).resolve().parents[1]
+TWO_AUH = ROOT / "scenarios" / "two_auh.toml"
+BIN = Path(sys.executable).parent
+SWEEP = f"""
+base = "{TWO_AUH}"
+[overrides]
+"simulation.stop_time" = 0.5
+[[axes]]
+path = "agents[1].eta0[0]"
+values = [20.0, 26.0]
+[monte_carlo]
+runs = 2
+seed = 11
+[[monte_carlo.draw]]
+path = "plant.parameters.disturbance_gain"
+distribution = "uniform"
+low = 0.0
+high = 2.0
+"""
+
+
+def write(folder: Path, text: str, name: str = "sweep.toml") -> Path:
+    path = folder / name
+    path.write_text(text)
+    return path
+
+
+def read_csv(path: Path) -> list[dict]:
+    return list(csv.DictReader(io.StringIO(path.read_text())))
+
+
+def deterministic(path: Path) -> str:
+    """campaign.csv without its last column (wall_time)."""
+    return "\n".join(line.rsplit(",", 1)[0] for line in path.read_text().splitlines())
+
+
+# -- with_overrides ------------------------------------------------------------
+@pytest.mark.parametrize("path, value, read", [
+    ("simulation.stop_time", 1.5, lambda s: s.stop_time),
+    ("controller.parameters.Gamma", 0.2, lambda s: s.controller_parameters["Gamma"]),
+    ("agents[1].eta0[0]", 21.5, lambda s: s.agents[1].eta0[0]),
+    ("agents[0].eta0", [20.0, -31.5, 0.0, 0.0, 0.0, 0.1], lambda s: list(s.agents[0].eta0)),
+    ("plant.parameters.disturbance_gain", 0.5, lambda s: s.plant_parameters["disturbance_gain"]),
+    ("simulation.algorithm", "gauss-seidel", lambda s: s.algorithm),
+])
+def test_with_overrides_sets_the_field(path, value, read):
+    base = load_scenario(TWO_AUH)
+    changed = with_overrides(base, {path: value})
+    assert read(changed) == value
+    assert base.raw == load_scenario(TWO_AUH).raw  # the base is untouched (deep copy)
+    assert changed.hash != base.hash
+
+
+@pytest.mark.parametrize("path, message", [
+    ("agents[2].eta0", "agents has 2 entries"),
+    ("agents[0].eta0[6]", "agents[0].eta0 has 6 entries"),
+    ("agents.eta0", "agents is a list, not a table"),
+    ("simulation.stop_time.x", "simulation.stop_time is a float"),
+    ("simulation..stop_time", "'' is not a key"),
+    ("simulation.stop-time", "'stop-time' is not a key"),
+    ("simulation.stop_tme", "simulation.stop_tme: unknown key"),
+    ("controller.paramters.Gamma", "controller.paramters: unknown key"),
+])
+def test_with_overrides_bad_path_names_it(path, message):
+    with pytest.raises(ScenarioError, match=None) as err:
+        with_overrides(load_scenario(TWO_AUH), {path: 1.0})
+    assert message in str(err.value)
+
+
+@pytest.mark.parametrize("path, steps", [
+    ("a.b", ["a", "b"]), ("agents[3].eta0[1]", ["agents", 3, "eta0", 1]), ("x[0][2]", ["x", 0, 2]),
+])
+def test_parse_path(path, steps):
+    assert parse_path(path) == steps
+
+
+# -- sweep files ---------------------------------------------------------------
+def test_expand_grid_order_seeds_and_draws(tmp_path):
+    sweep = load_sweep(write(tmp_path, SWEEP + """
+[[axes]]
+path = "controller.parameters.Gamma"
+values = [0.01, 0.1, 1.0]
+[[monte_carlo.draw]]
+path = "agents[0].eta0[1]"
+distribution = "normal"
+mean = 0.0
+std = 0.25
+mode = "add"
+"""))
+    cases = expand(sweep, load_scenario(TWO_AUH).raw)
+    assert [c.id for c in cases] == [f"c{i:04d}" for i in range(12)]
+    # grid first axis slowest, then the replicates
+    assert [(c.values["agents[1].eta0[0]"], c.values["controller.parameters.Gamma"]) for c in cases[::2]] == [
+        (20.0, 0.01), (20.0, 0.1), (20.0, 1.0), (26.0, 0.01), (26.0, 0.1), (26.0, 1.0)]
+    # the seed of case i, by hand from SeedSequence
+    assert [c.seed for c in cases] == [int(np.random.SeedSequence(11, spawn_key=(1, i)).generate_state(1)[0])
+                                       for i in range(12)]
+    assert len({c.seed for c in cases}) == 12
+    # run r draws from SeedSequence(11, spawn_key=(0, r)) in file order; "add" adds the base value -31
+    for c in cases:
+        rng = np.random.default_rng(np.random.SeedSequence(11, spawn_key=(0, c.index % 2)))
+        assert c.values["plant.parameters.disturbance_gain"] == rng.uniform(0.0, 2.0)
+        assert c.values["agents[0].eta0[1]"] == -31.0 + rng.normal(0.0, 0.25)
+        assert c.overrides["simulation.stop_time"] == 0.5
+    assert expand(sweep, load_scenario(TWO_AUH).raw) == cases  # same file, same cases
+
+
+def test_case_seed_depends_on_campaign_seed_and_index():
+    seeds = {case_seed(s, i) for s in (0, 1) for i in range(50)}
+    assert len(seeds) == 100
+
+
+BAD_SWEEPS = [
+    ("no base", "[[axes]]\npath='simulation.stop_time'\nvalues=[1.0]", "base: required"),
+    ("missing base file", "base='nowhere.toml'\n[[axes]]\npath='simulation.stop_time'\nvalues=[1.0]", "base: no scenario file"),
+    ("not toml", "base = ", "not valid TOML"),
+    ("unknown key", "{base}\nstop_time = 3\n[[axes]]\npath='simulation.stop_time'\nvalues=[1.0]", "stop_time: unknown key"),
+    ("nothing swept", "{base}", "axes: a sweep needs at least one"),
+    ("empty values", "{base}\n[[axes]]\npath='simulation.stop_time'\nvalues=[]", "axes[0].values: expected a non-empty"),
+    ("bad path", "{base}\n[[axes]]\npath='controller..Gamma'\nvalues=[1.0]", "axes[0].path"),
+    ("unknown scenario key", "{base}\n[[axes]]\npath='controller.paramters.Gamma'\nvalues=[1.0]",
+     "case c0000 (controller.paramters.Gamma = 1.0)"),
+    ("unknown parameter", "{base}\n[[axes]]\npath='controller.parameters.Gama'\nvalues=[0.1, 0.2]",
+     "'Gama' is not a parameter"),
+    ("bad value type", "{base}\n[[axes]]\npath='simulation.stop_time'\nvalues=[1.0, 'long']",
+     "case c0001 (simulation.stop_time = 'long')"),
+    ("index past the agents", "{base}\n[[axes]]\npath='agents[2].eta0[0]'\nvalues=[1.0]", "agents has 2 entries"),
+    ("stop time off the grid", "{base}\n[[axes]]\npath='simulation.stop_time'\nvalues=[0.5, 0.505]",
+     "case c0001 (simulation.stop_time = 0.505)"),
+    ("mc without seed", "{base}\n[monte_carlo]\nruns=3\n[[monte_carlo.draw]]\npath='simulation.stop_time'\n"
+     "distribution='choice'\nvalues=[1.0]", "monte_carlo.seed: required"),
+    ("mc zero runs", "{base}\n[monte_carlo]\nruns=0\nseed=1", "monte_carlo.runs: expected a whole number >= 1"),
+    ("unknown distribution", "{base}\n[monte_carlo]\nruns=2\nseed=1\n[[monte_carlo.draw]]\npath='simulation.stop_time'\n"
+     "distribution='gauss'", "monte_carlo.draw[0].distribution: 'gauss' is not one of"),
+    ("uniform reversed", "{base}\n[monte_carlo]\nruns=2\nseed=1\n[[monte_carlo.draw]]\npath='plant.parameters.disturbance_gain'\n"
+     "distribution='uniform'\nlow=2.0\nhigh=1.0", "monte_carlo.draw[0].high: must exceed low"),
+    ("normal without std", "{base}\n[monte_carlo]\nruns=2\nseed=1\n[[monte_carlo.draw]]\npath='plant.parameters.disturbance_gain'\n"
+     "distribution='normal'\nmean=1.0", "monte_carlo.draw[0].std: required"),
+    ("add on a missing field", "{base}\n[monte_carlo]\nruns=2\nseed=1\n[[monte_carlo.draw]]\n"
+     "path='controller.parameters.Gamma'\ndistribution='uniform'\nlow=0.0\nhigh=1.0\nmode='add'", "mode = \"add\" needs"),
+    ("swept twice", "{base}\n[[axes]]\npath='simulation.stop_time'\nvalues=[1.0]\n[monte_carlo]\nruns=2\nseed=1\n"
+     "[[monte_carlo.draw]]\npath='simulation.stop_time'\ndistribution='choice'\nvalues=[1.0]", "is swept twice"),
+    ("two seeds", "{base}\nseed=3\n[monte_carlo]\nruns=2\nseed=1\n[[monte_carlo.draw]]\npath='simulation.stop_time'\n"
+     "distribution='choice'\nvalues=[1.0]", "seed: give the campaign seed once"),
+    ("initial pitch", "{base}\n[[axes]]\npath='agents[0].eta0[4]'\nvalues=[2.0]", "initial pitch"),
+]
+
+
+@pytest.mark.parametrize("label, text, message", BAD_SWEEPS, ids=[b[0] for b in BAD_SWEEPS])
+def test_bad_sweep_file_exit_2_names_the_field(tmp_path, capsys, label, text, message):
+    path = write(tmp_path, text.replace("{base}", f'base = "{TWO_AUH}"'))
+    assert main(["sweep", str(path), "--out", str(tmp_path / "out"), "--no-plots"]) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert not (tmp_path / "out" / "campaign.csv").exists()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--workers", "0"], "--workers: 0 must be >= 1"),
+    (["--resume"], "--resume:"),
+])
+def test_bad_flags_exit_2(tmp_path, capsys, args, message):
+    path = write(tmp_path, SWEEP)
+    assert main(["sweep", str(path), "--out", str(tmp_path / "out"), *args]) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_metrics_from_a_hand_made_summary():
+    agent = {"t_f": 20.0, "max_abs_error": [1.0, 2, 3, 4, 5, 6], "max_abs_error_after_tf": [0.1, 0.2, 0.3, 0.4, 0.5, 0.6],
+             "switch_time": 82.84, "funnel_violations": 1}
+    other = {**agent, "max_abs_error_after_tf": [0.3, 0.1, 0.3, 0.0, 0.9, 0.1], "switch_time": None,
+             "funnel_violations": 2}
+    summary = {"time_reached": 30.0, "agents": {"a": agent, "b": other}, "network": {"drops": 3, "links": {"ab": 0.5}}}
+    m = campaign.metrics(summary)
+    assert_allclose([m[f"e_tf_{j}"] for j in range(1, 7)], [0.3, 0.2, 0.3, 0.4, 0.9, 0.6], rtol=0, atol=0)
+    assert (m["funnel_violations"], m["switch_time"], m["network.drops"], m["network.links.ab"]) == (3, 82.84, 3, 0.5)
+    early = campaign.metrics({**summary, "time_reached": 19.0})
+    assert early["e_tf_1"] is None and early["e_max_6"] == 6
+
+
+# -- the Dask engine ---------------------------------------------------------------
+@pytest.fixture(scope="module")
+def local_campaign(tmp_path_factory):
+    """The 4-case sweep on a LocalCluster of 2 worker processes, through the command line."""
+    folder = tmp_path_factory.mktemp("local")
+    path = write(folder, SWEEP)
+    code = main(["sweep", str(path), "--out", str(folder / "out"), "--workers", "2"])
+    return path, folder / "out", code
+
+
+@pytest.mark.scenario
+def test_local_cluster_equals_sequential_runs(local_campaign, tmp_path):
+    path, out, code = local_campaign
+    assert code == 1  # two cases failed
+    rows = read_csv(out / "campaign.csv")
+    assert [r["status"] for r in rows] == ["ok", "ok", "failed", "failed"]
+    base = load_scenario(TWO_AUH)
+    for case, row in zip(expand(load_sweep(path), base.raw), rows):
+        assert row["seed"] == str(case.seed)
+        summary = json.loads((out / "cases" / case.id / "summary.json").read_text())
+        assert summary["campaign"]["status"] == row["status"]
+        assert not (out / "cases" / case.id / "results.csv").exists()  # no --keep-tables
+        if row["status"] != "ok":
+            continue
+        # the reference: the same case run sequentially in this process
+        ref = run_scenario(with_overrides(base, case.overrides), out_dir=tmp_path / case.id).summary
+        e_max = np.max([a["max_abs_error"] for a in ref["agents"].values()], axis=0)
+        assert_allclose([float(row[f"e_max_{j}"]) for j in range(1, 7)], e_max, rtol=0, atol=0)
+        assert summary["agents"] == ref["agents"]
+    assert {p.name for p in out.glob("*.png")} >= {"e_pos_distribution.png", "e_att_distribution.png"}
+
+
+@pytest.mark.scenario
+def test_failing_case_is_recorded_and_the_others_run(local_campaign):
+    _, out, _ = local_campaign
+    rows = read_csv(out / "campaign.csv")
+    for row in rows[2:]:
+        assert "agents[1].eta0: the initial error of starboard in DOF 1 is |e1| = 6" in row["error"]
+        assert row["e_max_1"] == "" and row["agents[1].eta0[0]"] == "26.0"
+        assert json.loads((out / "cases" / row["id"] / "summary.json").read_text())["complete"] is False
+    assert all(r["error"] == "" and float(r["e_max_1"]) > 0 for r in rows[:2])
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def dask_cluster(tmp_path):
+    """A real ``dask scheduler`` and two ``dask worker`` processes (torn down even on failure)."""
+    port = free_port()
+    env = dict(os.environ, DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES="0")
+    procs = []
+    try:
+        logs = [open(tmp_path / f"dask{i}.log", "w") for i in range(3)]
+        procs.append(subprocess.Popen([str(BIN / "dask"), "scheduler", "--host", "127.0.0.1", "--port", str(port),
+                                       "--dashboard-address", ":0"], stdout=logs[0], stderr=logs[0], env=env))
+        address = f"tcp://127.0.0.1:{port}"
+        for i in (1, 2):
+            procs.append(subprocess.Popen([str(BIN / "dask"), "worker", address, "--nthreads", "1", "--nworkers", "1",
+                                           "--no-dashboard", "--local-directory", str(tmp_path / f"w{i}")],
+                                          stdout=logs[i], stderr=logs[i], env=env))
+        yield address
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+@pytest.mark.scenario
+def test_scheduler_gives_the_same_table(local_campaign, dask_cluster, tmp_path):
+    path, local_out, _ = local_campaign
+    out = tmp_path / "remote"
+    proc = subprocess.run([str(BIN / "auh-formation"), "sweep", str(path), "--out", str(out), "--scheduler", dask_cluster,
+                           "--keep-tables"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1, proc.stderr
+    assert "dashboard: http" in proc.stderr and "cases: 2 done, 2 failed, 0 left of 4" in proc.stderr
+    # same sweep, same seeds: the same table byte for byte, apart from the wall time column
+    assert deterministic(out / "campaign.csv") == deterministic(local_out / "campaign.csv")
+    hosts = {json.loads(p.read_text())["campaign"]["host"] for p in (out / "cases").glob("*/summary.json")}
+    assert hosts  # (both workers are on this machine)
+    table = (out / "cases" / "c0000" / "results.csv").read_text().splitlines()
+    assert table[0].startswith("time,") and len(table) == 1 + 11  # 0.5 s at output_interval 0.05 s
+
+
+@pytest.mark.scenario
+def test_interrupt_then_resume(local_campaign, tmp_path):
+    path, local_out, _ = local_campaign
+    out = tmp_path / "out"
+    cmd = [str(BIN / "auh-formation"), "sweep", str(path), "--out", str(out), "--workers", "1", "--no-plots"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not list(out.glob("cases/*/summary.json")) and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.02)
+        proc.send_signal(signal.SIGINT)
+        _, stderr = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 1, stderr
+    rows = read_csv(out / "campaign.csv")
+    finished = [r for r in rows if r["status"] in ("ok", "failed")]
+    assert 1 <= len(finished) < 4 and {r["status"] for r in rows} >= {"interrupted"}
+    before = {r["id"]: r["wall_time"] for r in finished}
+
+    # a changed sweep file is refused
+    changed = write(tmp_path, path.read_text().replace("seed = 11", "seed = 12"), "changed.toml")
+    proc2 = subprocess.run([str(BIN / "auh-formation"), "sweep", str(changed), "--out", str(out), "--resume"],
+                           capture_output=True, text=True, timeout=60)
+    assert proc2.returncode == 2 and "--resume: the sweep file changed" in proc2.stderr
+
+    proc3 = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, timeout=120)
+    assert proc3.returncode == 1, proc3.stderr  # the two failing cases
+    assert f"({len(finished)} done before)" in proc3.stderr
+    rows = read_csv(out / "campaign.csv")
+    assert {r["id"]: r["wall_time"] for r in rows if r["id"] in before} == before  # not run again
+    assert deterministic(out / "campaign.csv") == deterministic(local_out / "campaign.csv")
+
+
+def die_on_first_case(job: dict) -> dict:
+    """A task that kills its worker process for the case with the largest initial x."""
+    if job["raw"]["agents"][1]["eta0"][0] == 26.0:
+        os._exit(3)
+    return campaign.run_case(job)
+
+
+@pytest.mark.scenario
+def test_dead_worker_is_replaced_and_its_case_retried_once(tmp_path):
+    import cloudpickle
+
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the workers cannot import this test module
+    path = write(tmp_path, SWEEP.replace("runs = 2", "runs = 1"))
+    messages = []
+    result = campaign.run_campaign(path, tmp_path / "out", workers=2, plots=False, log=messages.append,
+                                   task=die_on_first_case)
+    assert [r["status"] for r in result.rows] == ["ok", "failed"]
+    assert "KilledWorker" in result.rows[1]["error"] and "(attempts: 2)" in result.rows[1]["error"]
+    assert sum("retrying once" in m for m in messages) == 1
+
+
+# -- the build lock ----------------------------------------------------------------
+BUILD = "from orchestrator.build import build_all; import sys; build_all(sys.argv[1], names=['leader'])"
+
+
+@pytest.mark.fmu
+def test_two_processes_building_into_one_folder(tmp_path):
+    from fmpy import read_model_description
+
+    procs = [subprocess.Popen([sys.executable, "-c", BUILD, str(tmp_path)], stdout=subprocess.PIPE, text=True)
+             for _ in range(2)]
+    outputs = sorted(p.communicate(timeout=120)[0].strip() for p in procs)
+    assert [p.returncode for p in procs] == [0, 0]
+    # the lock serialises them: one builds, the other waits and finds it up to date
+    assert outputs == ["leader.fmu: built", "leader.fmu: up to date"]
+    assert read_model_description(str(tmp_path / "leader.fmu")).modelName
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".build-stamps.json", ".build.lock", "leader.fmu"]

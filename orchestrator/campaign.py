@@ -140,7 +140,7 @@ def run_case(job: dict) -> dict:
     finally:
         shutil.rmtree(folder, ignore_errors=True)
     return {"status": status, "error": error, "summary": summary, "table": table,
-            "wall_time": time.perf_counter() - wall0, "host": os.uname().nodename}
+            "wall_time": time.perf_counter() - wall0, "worker": f"{os.uname().nodename}:{os.getpid()}"}
 
 
 def job_for(scenario: Scenario, keep_tables: bool) -> dict:
@@ -328,7 +328,7 @@ def _write_case(out: Path, case: Case, result: dict) -> dict:
     folder = out / "cases" / case.id
     record = {"id": case.id, "index": case.index, "values": case.values, "seed": case.seed,
               "status": result["status"], "error": result["error"], "wall_time": result["wall_time"],
-              "host": result.get("host"), "summary": result["summary"]}
+              "worker": result.get("worker"), "summary": result["summary"]}
     summary = dict(result["summary"] or {"complete": False, "error": result["error"]})
     summary["campaign"] = record
     if result.get("table") is not None:

@@ -8,6 +8,7 @@ drawing the disturbance gain.
 
 from __future__ import annotations
 
+import collections
 import csv
 import io
 import json
@@ -238,6 +239,9 @@ def test_local_cluster_equals_sequential_runs(local_campaign, tmp_path):
         e_max = np.max([a["max_abs_error"] for a in ref["agents"].values()], axis=0)
         assert_allclose([float(row[f"e_max_{j}"]) for j in range(1, 7)], e_max, rtol=0, atol=0)
         assert summary["agents"] == ref["agents"]
+    # a worker process runs several cases in a row (FMU instances freed, libraries kept loaded)
+    workers = collections.Counter(json.loads(p.read_text())["campaign"]["worker"] for p in out.glob("cases/*/summary.json"))
+    assert len(workers) <= 2 and max(workers.values()) >= 2
     assert {p.name for p in out.glob("*.png")} >= {"e_pos_distribution.png", "e_att_distribution.png"}
 
 
@@ -295,8 +299,6 @@ def test_scheduler_gives_the_same_table(local_campaign, dask_cluster, tmp_path):
     assert "dashboard: http" in proc.stderr and "cases: 2 done, 2 failed, 0 left of 4" in proc.stderr
     # same sweep, same seeds: the same table byte for byte, apart from the wall time column
     assert deterministic(out / "campaign.csv") == deterministic(local_out / "campaign.csv")
-    hosts = {json.loads(p.read_text())["campaign"]["host"] for p in (out / "cases").glob("*/summary.json")}
-    assert hosts  # (both workers are on this machine)
     table = (out / "cases" / "c0000" / "results.csv").read_text().splitlines()
     assert table[0].startswith("time,") and len(table) == 1 + 11  # 0.5 s at output_interval 0.05 s
 

@@ -1,0 +1,107 @@
+"""Campaign speed-up: 8 cases of ``two_auh`` on a 2-worker LocalCluster vs 8 sequential runs.
+
+    python benchmarks/bench_campaign.py [--repeat 3] [--cases 8] [--workers 2] [--stop-time 30] [--json FILE]
+
+The 8 cases differ in the adaptation gain ``Gamma`` (so no result is reused). Both sides
+run the same cases with :func:`orchestrator.runner.run_scenario`:
+
+* ``sequential``: one after the other in this process (FMUs built and extracted once,
+  before timing);
+* ``campaign``: :func:`orchestrator.campaign.run_campaign` (the ``auh-formation sweep``
+  code path, plots off), its wall time with the cluster's start and stop included
+  (``total``) and without the start (``cases``: from the cluster being up to the return,
+  its stop included).
+
+Prints the medians over ``--repeat`` and the ratios sequential / campaign. The issue's
+target is a speed-up >= 1.7x on 2 workers; on a machine shared with other jobs the
+workers get less than a core each, so say how loaded the machine was (load average).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from orchestrator.campaign import run_campaign  # noqa: E402
+from orchestrator.runner import run_scenario  # noqa: E402
+from orchestrator.scenario import load_scenario, with_overrides  # noqa: E402
+
+TWO_AUH = ROOT / "scenarios" / "two_auh.toml"
+
+
+def gammas(cases: int) -> list[float]:
+    return [0.001 * 2**i for i in range(cases)]
+
+
+def sweep_text(cases: int, stop_time: float) -> str:
+    return (f'base = "{TWO_AUH}"\n[overrides]\n"simulation.stop_time" = {stop_time!r}\n'
+            f'[[axes]]\npath = "controller.parameters.Gamma"\nvalues = {gammas(cases)!r}\n')
+
+
+def sequential(cases: int, stop_time: float, work: Path) -> float:
+    base = load_scenario(TWO_AUH)
+    scenarios = [with_overrides(base, {"simulation.stop_time": stop_time, "controller.parameters.Gamma": g})
+                 for g in gammas(cases)]
+    wall0 = time.perf_counter()
+    for i, scenario in enumerate(scenarios):
+        result = run_scenario(scenario, out_dir=work / f"s{i}")
+        assert result.complete, result.summary["error"]
+    return time.perf_counter() - wall0
+
+
+def campaign(cases: int, workers: int, stop_time: float, work: Path) -> tuple[float, float]:
+    sweep = work / "bench.toml"
+    sweep.write_text(sweep_text(cases, stop_time))
+    marks = []
+    wall0 = time.perf_counter()
+    result = run_campaign(sweep, work / "campaign", workers=workers, plots=False,
+                          log=lambda text: marks.append((time.perf_counter(), text)))
+    total = time.perf_counter() - wall0
+    assert all(r["status"] == "ok" for r in result.rows), [r["error"] for r in result.rows]
+    first = next(t for t, text in marks if text.startswith("dashboard:"))  # just before the first submission
+    return total, total - (first - wall0)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--cases", type=int, default=8)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--stop-time", type=float, default=30.0)
+    parser.add_argument("--json", type=Path, default=None)
+    args = parser.parse_args()
+    seq, total, inner = [], [], []
+    with tempfile.TemporaryDirectory(prefix="bench_campaign_") as tmp:
+        run_scenario(with_overrides(load_scenario(TWO_AUH), {"simulation.stop_time": 0.5}), out_dir=Path(tmp) / "warm")
+        for r in range(args.repeat):
+            work = Path(tmp) / f"r{r}"
+            seq.append(sequential(args.cases, args.stop_time, work))
+            t, c = campaign(args.cases, args.workers, args.stop_time, work)
+            total.append(t)
+            inner.append(c)
+            print(f"repeat {r + 1}: sequential {seq[-1]:.1f} s, campaign {t:.1f} s (cases {c:.1f} s), "
+                  f"load average {os.getloadavg()[0]:.1f}", flush=True)
+    m = {"sequential": statistics.median(seq), "campaign_total": statistics.median(total),
+         "campaign_cases": statistics.median(inner)}
+    m |= {"speedup_total": m["sequential"] / m["campaign_total"], "speedup_cases": m["sequential"] / m["campaign_cases"],
+          "cases": args.cases, "workers": args.workers, "stop_time": args.stop_time, "repeat": args.repeat,
+          "cpu_count": os.cpu_count(), "load_average_1min": os.getloadavg()[0]}
+    print(f"median of {args.repeat}: {args.cases} cases of two_auh ({args.stop_time:g} s): sequential "
+          f"{m['sequential']:.1f} s, campaign on {args.workers} workers {m['campaign_total']:.1f} s with the cluster's "
+          f"start and stop ({m['campaign_cases']:.1f} s of cases): speed-up {m['speedup_total']:.2f}x "
+          f"({m['speedup_cases']:.2f}x without start and stop)")
+    if args.json:
+        args.json.write_text(json.dumps(m, indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -20,6 +20,7 @@ as failed.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
@@ -266,12 +267,15 @@ def run_campaign(sweep_path: str | Path, out_dir: str | Path | None = None, work
     log(f"{plan.sweep.name}: {len(plan.cases)} cases ({len(rows)} done before), output in {out}")
     interrupted = False
     files = {"csv": out / "campaign.csv"}
-    try:
-        if todo:
-            interrupted = _execute(plan, todo, out, rows, workers, scheduler, keep_tables, log, task)
-    finally:
-        all_rows = [rows.get(c.id) or make_row(c, None) for c in plan.cases]
-        atomic_write_text(files["csv"], csv_text(all_rows, _value_columns(plan)))
+    with engine(workers, scheduler, log) if todo else contextlib.nullcontext() as client:
+        if not resume:  # only once the engine is up: a failed start leaves no campaign behind
+            atomic_write_text(out / STATE_FILE, json.dumps(_state(plan), indent=2))
+        try:
+            if todo:
+                interrupted = _gather(client, plan, todo, out, rows, keep_tables, log, task)
+        finally:
+            all_rows = [rows.get(c.id) or make_row(c, None) for c in plan.cases]
+            atomic_write_text(files["csv"], csv_text(all_rows, _value_columns(plan)))
     if plots and not interrupted:
         from .campaign_plots import plot_campaign
 
@@ -288,15 +292,12 @@ def _value_columns(plan: Plan) -> list[str]:
 
 def _open_out_dir(out: Path, plan: Plan, resume: bool) -> dict[str, dict]:
     """Check or create the campaign folder; the finished cases' records by id (resume)."""
-    state_file = out / STATE_FILE
-    state = {"sweep": str(plan.sweep.source), "sweep_hash": plan.sweep.hash, "base_hash": plan.base.hash,
-             "cases": len(plan.cases)}
+    state_file, state = out / STATE_FILE, _state(plan)
     if out.exists() and not out.is_dir():
         raise SweepError(f"--out: {out} is a file; give a folder for the campaign")
     if not resume:
         if state_file.exists() or (out / "campaign.csv").exists():
             raise SweepError(f"--out: {out} already holds a campaign; pass --resume to finish it or choose another --out")
-        atomic_write_text(state_file, json.dumps(state, indent=2))
         return {}
     if not state_file.is_file():
         raise SweepError(f"--resume: {out} holds no campaign ({STATE_FILE} missing); run without --resume first")
@@ -314,6 +315,11 @@ def _open_out_dir(out: Path, plan: Plan, resume: bool) -> dict[str, dict]:
         if record is not None and record["status"] in DONE:
             records[case.id] = record
     return records
+
+
+def _state(plan: Plan) -> dict:
+    return {"sweep": str(plan.sweep.source), "sweep_hash": plan.sweep.hash, "base_hash": plan.base.hash,
+            "cases": len(plan.cases)}
 
 
 def _read_record(path: Path) -> dict | None:
@@ -337,13 +343,15 @@ def _write_case(out: Path, case: Case, result: dict) -> dict:
     return record
 
 
-def _execute(plan: Plan, todo: list[Case], out: Path, rows: dict, workers, scheduler, keep_tables, log, task) -> bool:
-    """Submit ``todo``, gather results into ``rows``; True if interrupted (Ctrl-C)."""
+@contextlib.contextmanager
+def engine(workers: int | None, scheduler: str | None, log):
+    """A ``distributed.Client``: of a LocalCluster of ``workers`` one-thread processes started
+    (and stopped) here, or of the existing cluster at ``scheduler``."""
     import dask
-    from distributed import Client, LocalCluster, as_completed
+    from distributed import Client, LocalCluster
 
     cluster = None
-    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):  # we retry a dead worker's case once
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):  # we retry a dead worker's case once (D29)
         try:
             if scheduler is None:
                 cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True)
@@ -352,46 +360,55 @@ def _execute(plan: Plan, todo: list[Case], out: Path, rows: dict, workers, sched
                 client = Client(scheduler, timeout="15s")
         except (OSError, TimeoutError) as err:
             raise SweepError(f"--scheduler: cannot reach {scheduler}: {err}; start one with 'dask scheduler'") from None
-    progress = ProgressLine(len(plan.cases), len(rows))
+        except ValueError as err:
+            raise SweepError(f"--scheduler: {scheduler!r} is not an address ({err}); give e.g. tcp://host:8786") from None
     try:
         log(f"dashboard: {client.dashboard_link}")
-        attempts = {c.id: 0 for c in todo}
-        futures = {}
-        by_id = {c.id: c for c in todo}
-
-        def submit(case: Case):
-            attempts[case.id] += 1
-            future = client.submit(task, job_for(plan.scenarios[case.id], keep_tables), pure=False,
-                                   key=f"{case.id}-{plan.sweep.hash[:8]}-try{attempts[case.id]}-{time.time_ns()}")
-            futures[future] = case.id
-            return future
-
-        pending = as_completed([submit(c) for c in todo])
-        try:
-            for future in pending:
-                case = by_id[futures.pop(future)]
-                try:
-                    result = future.result()
-                except Exception as err:  # the worker died (KilledWorker) or the task could not run
-                    if attempts[case.id] < 2 and _worker_lost(err):
-                        log(f"{case.id}: worker lost ({type(err).__name__}); retrying once")
-                        pending.add(submit(case))
-                        continue
-                    result = {"status": "failed", "error": f"{type(err).__name__}: {err} (attempts: {attempts[case.id]})",
-                              "summary": None, "table": None, "wall_time": None}
-                rows[case.id] = make_row(case, _write_case(out, case, result))
-                atomic_write_text(out / "campaign.csv", csv_text([rows.get(c.id) or make_row(c, None, "pending")
-                                                                  for c in plan.cases], _value_columns(plan)))
-                progress(rows)
-        except KeyboardInterrupt:
-            log("auh-formation: interrupted; finished cases kept, campaign.csv written")
-            client.cancel(list(futures))
-            return True
-        return False
+        yield client
     finally:
         client.close()
         if cluster is not None:
             cluster.close()
+
+
+def _gather(client, plan: Plan, todo: list[Case], out: Path, rows: dict, keep_tables: bool, log, task) -> bool:
+    """Submit ``todo``, gather the results into ``rows``; True if interrupted (Ctrl-C)."""
+    from distributed import as_completed
+
+    progress = ProgressLine(len(plan.cases), len(rows))
+    attempts = {c.id: 0 for c in todo}
+    futures = {}
+    by_id = {c.id: c for c in todo}
+
+    def submit(case: Case):  # a fresh key per attempt: a retry must not find the dead attempt
+        attempts[case.id] += 1
+        future = client.submit(task, job_for(plan.scenarios[case.id], keep_tables), pure=False,
+                               key=f"{case.id}-{plan.sweep.hash[:8]}-try{attempts[case.id]}-{time.time_ns()}")
+        futures[future] = case.id
+        return future
+
+    pending = as_completed([submit(c) for c in todo])
+    try:
+        for future in pending:
+            case = by_id[futures.pop(future)]
+            try:
+                result = future.result()
+            except Exception as err:  # the worker died (KilledWorker) or the task could not run
+                if attempts[case.id] < 2 and _worker_lost(err):
+                    log(f"{case.id}: worker lost ({type(err).__name__}); retrying once")
+                    pending.add(submit(case))
+                    continue
+                result = {"status": "failed", "error": f"{type(err).__name__}: {err} (attempts: {attempts[case.id]})",
+                          "summary": None, "table": None, "wall_time": None}
+            rows[case.id] = make_row(case, _write_case(out, case, result))
+            atomic_write_text(out / "campaign.csv", csv_text([rows.get(c.id) or make_row(c, None, "pending")
+                                                              for c in plan.cases], _value_columns(plan)))
+            progress(rows)
+    except KeyboardInterrupt:
+        log("auh-formation: interrupted; finished cases kept, campaign.csv written")
+        client.cancel(list(futures))
+        return True
+    return False
 
 
 def _worker_lost(err: Exception) -> bool:

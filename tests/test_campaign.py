@@ -197,6 +197,22 @@ def test_bad_flags_exit_2(tmp_path, capsys, args, message):
     assert message in capsys.readouterr().err
 
 
+def test_bad_scheduler_address_leaves_no_campaign(tmp_path, capsys):
+    path = write(tmp_path, SWEEP)
+    assert main(["sweep", str(path), "--out", str(tmp_path / "out"), "--scheduler", "tcp://127.0.0.1:port"]) == 2
+    err = capsys.readouterr().err
+    assert "--scheduler: 'tcp://127.0.0.1:port' is not an address" in err and "Traceback" not in err
+    assert not (tmp_path / "out" / "campaign.json").exists()
+
+
+def test_existing_campaign_is_not_overwritten(tmp_path, capsys):
+    path = write(tmp_path, SWEEP)
+    write(tmp_path, "id,status\nc0000,ok\n", "campaign.csv")
+    assert main(["sweep", str(path), "--out", str(tmp_path)]) == 2
+    assert "already holds a campaign; pass --resume" in capsys.readouterr().err
+    assert (tmp_path / "campaign.csv").read_text() == "id,status\nc0000,ok\n"
+
+
 def test_metrics_from_a_hand_made_summary():
     agent = {"t_f": 20.0, "max_abs_error": [1.0, 2, 3, 4, 5, 6], "max_abs_error_after_tf": [0.1, 0.2, 0.3, 0.4, 0.5, 0.6],
              "switch_time": 82.84, "funnel_violations": 1}

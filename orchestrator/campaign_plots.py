@@ -54,19 +54,24 @@ def plot_campaign(out: Path, sweep, rows: list[dict]) -> list[Path]:
         elif len(axes) == 2:
             xs, ys = (list(dict.fromkeys(_key(r[a]) for r in rows)) for a in axes)
             grid = np.full((len(ys), len(xs)), np.nan)
+            failed = np.zeros(grid.shape, dtype=bool)
             for i, yv in enumerate(ys):
                 for j, xv in enumerate(xs):
-                    cell = [v for r, v in zip(rows, y) if _key(r[axes[0]]) == xv and _key(r[axes[1]]) == yv]
-                    if cell and np.isfinite(cell).any():
-                        grid[i, j] = np.nanmedian(cell)
+                    cell = [(r, v) for r, v in zip(rows, y) if _key(r[axes[0]]) == xv and _key(r[axes[1]]) == yv]
+                    values = [v for _, v in cell if np.isfinite(v)]
+                    grid[i, j] = np.median(values) if values else np.nan
+                    failed[i, j] = any(r["status"] == "failed" for r, _ in cell)
             fig, ax = plt.subplots(figsize=(6, 4.5))
-            image = ax.imshow(np.log10(grid), origin="lower", cmap="viridis", aspect="auto")
+            cmap = matplotlib.colormaps["viridis"].with_extremes(bad="lightgrey")
+            image = ax.imshow(np.ma.masked_invalid(np.log10(grid)), origin="lower", cmap=cmap, aspect="auto")
             for (i, j), v in np.ndenumerate(grid):
-                ax.text(j, i, "failed" if not np.isfinite(v) else f"{v:.2g}", ha="center", va="center", color="w", fontsize=8)
+                text = f"{v:.2g}" if np.isfinite(v) else "-"
+                ax.text(j, i, text + ("\n(failed)" if failed[i, j] else ""), ha="center", va="center",
+                        color="w" if np.isfinite(v) else "k", fontsize=8)
             ax.set_xticks(range(len(xs)), xs)
             ax.set_yticks(range(len(ys)), ys)
             fig.colorbar(image, label=f"log10 {name}")
-            ax.set(xlabel=axes[0], ylabel=axes[1], title=f"{sweep.name}: median {name} ({_failed(y)})")
+            ax.set(xlabel=axes[0], ylabel=axes[1], title=f"{sweep.name}: median {name}\n({_failed(y)}; grey: none ok)")
             paths.append(_save(fig, out / f"{name}_heatmap.png"))
         if sweep.draws:
             x, F = empirical_cdf(y)
@@ -94,7 +99,7 @@ def _log_if_wide(ax, which: str, values) -> None:
 
 
 def _failed(y) -> str:
-    return f"{int(np.isnan(y).sum())} of {len(y)} without a figure"
+    return f"{int(np.isnan(y).sum())} of {len(y)} failed or short of t_f"
 
 
 def _slug(path: str) -> str:

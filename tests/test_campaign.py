@@ -12,6 +12,7 @@ import collections
 import csv
 import io
 import json
+import math
 import os
 import signal
 import socket
@@ -226,6 +227,32 @@ def test_metrics_from_a_hand_made_summary():
     assert early["e_tf_1"] is None and early["e_max_6"] == 6
 
 
+@pytest.mark.parametrize("samples, x, F", [
+    ([3.0, 1.0, 2.0], [1.0, 2.0, 3.0], [1 / 3, 2 / 3, 1.0]),
+    ([0.5, float("nan"), 0.5, 0.25], [0.25, 0.5, 0.5], [1 / 3, 2 / 3, 1.0]),
+    ([float("nan")], [], []),
+])
+def test_empirical_cdf(samples, x, F):
+    from orchestrator.campaign_plots import empirical_cdf
+
+    got_x, got_F = empirical_cdf(samples)
+    assert_allclose(got_x, x, rtol=0, atol=0)
+    assert_allclose(got_F, F, rtol=1e-15)
+
+
+@pytest.mark.parametrize("row, e_pos, e_att", [
+    ({"status": "ok", "e_tf_1": 0.1, "e_tf_2": 0.3, "e_tf_3": 0.2, "e_tf_4": 0.01, "e_tf_5": 0.0, "e_tf_6": 0.02}, 0.3, 0.02),
+    ({"status": "failed", "e_tf_1": 0.1, "e_tf_2": 0.3, "e_tf_3": 0.2, "e_tf_4": 0.01, "e_tf_5": 0.0, "e_tf_6": 0.02},
+     math.nan, math.nan),
+    ({"status": "ok", "e_tf_1": None, "e_tf_2": None, "e_tf_3": None, "e_tf_4": None, "e_tf_5": None, "e_tf_6": None},
+     math.nan, math.nan),
+])
+def test_plot_metrics(row, e_pos, e_att):
+    from orchestrator.campaign_plots import metric
+
+    assert_allclose([metric(row, "e_pos"), metric(row, "e_att")], [e_pos, e_att], rtol=0, atol=0)
+
+
 # -- the Dask engine ---------------------------------------------------------------
 @pytest.fixture(scope="module")
 def local_campaign(tmp_path_factory):
@@ -258,7 +285,8 @@ def test_local_cluster_equals_sequential_runs(local_campaign, tmp_path):
     # a worker process runs several cases in a row (FMU instances freed, libraries kept loaded)
     workers = collections.Counter(json.loads(p.read_text())["campaign"]["worker"] for p in out.glob("cases/*/summary.json"))
     assert len(workers) <= 2 and max(workers.values()) >= 2
-    assert {p.name for p in out.glob("*.png")} >= {"e_pos_distribution.png", "e_att_distribution.png"}
+    assert {p.name for p in out.glob("*.png")} >= {"e_pos_distribution.png", "e_att_distribution.png",
+                                                   "e_pos_vs_agents_1__eta0_0.png"}
 
 
 @pytest.mark.scenario

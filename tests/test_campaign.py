@@ -138,6 +138,23 @@ mode = "add"
     assert expand(sweep, load_scenario(TWO_AUH).raw) == cases  # same file, same cases
 
 
+def test_case_seed_goes_to_the_network_table(tmp_path):
+    base = write(tmp_path, TWO_AUH.read_text() + "\n[network]\nseed = 0\n", "networked.toml")
+    try:
+        load_scenario(base)
+    except ScenarioError as err:
+        if "network: unknown key" in str(err):
+            pytest.skip("this branch's scenario format has no [network] table yet (issue of the network branch)")
+        raise
+    plan = campaign.plan_campaign(write(tmp_path, SWEEP.replace(str(TWO_AUH), str(base))))
+    assert [plan.scenarios[c.id].raw["network"]["seed"] for c in plan.cases] == [c.seed for c in plan.cases]
+
+
+def test_no_network_table_no_seed_override(tmp_path):
+    plan = campaign.plan_campaign(write(tmp_path, SWEEP))
+    assert all("network" not in plan.scenarios[c.id].raw for c in plan.cases)
+
+
 def test_case_seed_depends_on_campaign_seed_and_index():
     seeds = {case_seed(s, i) for s in (0, 1) for i in range(50)}
     assert len(seeds) == 100

@@ -24,12 +24,14 @@ import contextlib
 import csv
 import io
 import json
+import logging
 import math
 import os
 import shutil
 import sys
 import tempfile
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -354,7 +356,10 @@ def engine(workers: int | None, scheduler: str | None, log):
     with dask.config.set({"distributed.scheduler.allowed-failures": 0}):  # we retry a dead worker's case once (D29)
         try:
             if scheduler is None:
-                cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True)
+                with warnings.catch_warnings():  # "port 8787 in use": the address we print says where it went
+                    warnings.filterwarnings("ignore", message="Port .* is already in use")
+                    cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                                           processes=True, silence_logs=logging.ERROR)
                 client = Client(cluster)
             else:
                 client = Client(scheduler, timeout="15s")

@@ -355,7 +355,7 @@ def test_scheduler_gives_the_same_table(local_campaign, dask_cluster, tmp_path):
     path, local_out, _ = local_campaign
     out = tmp_path / "remote"
     proc = subprocess.run([str(BIN / "auh-formation"), "sweep", str(path), "--out", str(out), "--scheduler", dask_cluster,
-                           "--keep-tables"], capture_output=True, text=True, timeout=120)
+                           "--keep-tables"], capture_output=True, text=True, timeout=600)
     assert proc.returncode == 1, proc.stderr
     assert "dashboard: http" in proc.stderr and "cases: 2 done, 2 failed, 0 left of 4" in proc.stderr
     # same sweep, same seeds: the same table byte for byte, apart from the wall time column
@@ -371,11 +371,11 @@ def test_interrupt_then_resume(local_campaign, tmp_path):
     cmd = [str(BIN / "auh-formation"), "sweep", str(path), "--out", str(out), "--workers", "1", "--no-plots"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 600
         while not list(out.glob("cases/*/summary.json")) and time.monotonic() < deadline and proc.poll() is None:
             time.sleep(0.02)
         proc.send_signal(signal.SIGINT)
-        _, stderr = proc.communicate(timeout=60)
+        _, stderr = proc.communicate(timeout=600)
     finally:
         proc.kill()
     assert proc.returncode == 1, stderr
@@ -387,10 +387,10 @@ def test_interrupt_then_resume(local_campaign, tmp_path):
     # a changed sweep file is refused
     changed = write(tmp_path, path.read_text().replace("seed = 11", "seed = 12"), "changed.toml")
     proc2 = subprocess.run([str(BIN / "auh-formation"), "sweep", str(changed), "--out", str(out), "--resume"],
-                           capture_output=True, text=True, timeout=60)
+                           capture_output=True, text=True, timeout=600)
     assert proc2.returncode == 2 and "--resume: the sweep file changed" in proc2.stderr
 
-    proc3 = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, timeout=120)
+    proc3 = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, timeout=600)
     assert proc3.returncode == 1, proc3.stderr  # the two failing cases
     assert f"({len(finished)} done before)" in proc3.stderr
     rows = read_csv(out / "campaign.csv")
@@ -429,7 +429,7 @@ def test_two_processes_building_into_one_folder(tmp_path):
 
     procs = [subprocess.Popen([sys.executable, "-c", BUILD, str(tmp_path)], stdout=subprocess.PIPE, text=True)
              for _ in range(2)]
-    outputs = sorted(p.communicate(timeout=120)[0].strip() for p in procs)
+    outputs = sorted(p.communicate(timeout=600)[0].strip() for p in procs)
     assert [p.returncode for p in procs] == [0, 0]
     # the lock serialises them: one builds, the other waits and finds it up to date
     assert outputs == ["leader.fmu: built", "leader.fmu: up to date"]

@@ -323,6 +323,18 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def wait_for_port(port: int, proc: subprocess.Popen, seconds: float = 300.0) -> None:
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, "dask scheduler exited"
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=1).close()
+            return
+        except OSError:
+            time.sleep(0.1)
+    raise TimeoutError(f"dask scheduler not listening on port {port} after {seconds} s")
+
+
 @pytest.fixture
 def dask_cluster(tmp_path):
     """A real ``dask scheduler`` and two ``dask worker`` processes (torn down even on failure)."""
@@ -334,6 +346,7 @@ def dask_cluster(tmp_path):
         procs.append(subprocess.Popen([str(BIN / "dask"), "scheduler", "--host", "127.0.0.1", "--port", str(port),
                                        "--dashboard-address", ":0"], stdout=logs[0], stderr=logs[0], env=env))
         address = f"tcp://127.0.0.1:{port}"
+        wait_for_port(port, procs[0])  # the sweep's client gives a scheduler 15 s; a loaded machine may need more
         for i in (1, 2):
             procs.append(subprocess.Popen([str(BIN / "dask"), "worker", address, "--nthreads", "1", "--nworkers", "1",
                                            "--no-dashboard", "--local-directory", str(tmp_path / f"w{i}")],

@@ -293,7 +293,7 @@ def _value_columns(plan: Plan) -> list[str]:
 
 
 def _open_out_dir(out: Path, plan: Plan, resume: bool) -> dict[str, dict]:
-    """Check or create the campaign folder; the finished cases' records by id (resume)."""
+    """Check the campaign folder (nothing is written); the finished cases' records by id (resume)."""
     state_file, state = out / STATE_FILE, _state(plan)
     if out.exists() and not out.is_dir():
         raise SweepError(f"--out: {out} is a file; give a folder for the campaign")

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator import interrupts
+from orchestrator.master import interrupts
 from orchestrator.tooling.build import DEFAULT_BUILD_DIR, build_all
 from orchestrator.master.recorder import read_table
 

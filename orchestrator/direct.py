@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from auh_formation.broadcast import make_trigger, published, trigger_from_parameters
 from auh_formation.controller import MODE_ADAPTIVE, FormationController, controller_from_parameters
 from auh_formation.learning import Experience
 from auh_formation.parameters import group
@@ -34,6 +35,7 @@ class DirectResult:
     states: np.ndarray  # final [eta, nu] per agent
     history: dict | None  # time, eta, F, F_hat, d_hat (n, agents, 6), eta_d (n, 6) at the output interval
     controllers: list
+    triggers: list  # EventTrigger or None per agent (auh_formation.broadcast)
 
 
 def defaults(md) -> dict:
@@ -53,7 +55,7 @@ def run_direct(scenario: Scenario | str, record: bool = False) -> DirectResult:
     values = {inst.name: group({**defaults(descriptions[inst.role]), **inst.parameters}) for inst in system.instances}
     t0, h = scenario.start_time, scenario.step_size
     leader = trajectory_from_parameters(values["leader"], FMU_SOURCES / "leader" / "resources")
-    plants, x, controllers = [], [], []
+    plants, x, controllers, triggers = [], [], [], []
     eta_d, eta_d_dot, _ = leader(t0)
     for agent in system.agents:
         model, x0, substeps = plant_from_parameters(values[agent.plant])
@@ -64,6 +66,7 @@ def run_direct(scenario: Scenario | str, record: bool = False) -> DirectResult:
         ctrl = FormationController(params, experience)
         ctrl.initialize(t0, x0[:6], eta_d, eta_d_dot)
         controllers.append(ctrl)
+        triggers.append(make_trigger(trigger_from_parameters(values[agent.controller]), t0, ctrl.weights))
     A = system.adjacency
     degrees = A.sum(axis=1)
     taus = [c.tau.copy() for c in controllers]
@@ -89,9 +92,12 @@ def run_direct(scenario: Scenario | str, record: bool = False) -> DirectResult:
     for k in range(scenario.steps):
         t = t0 + k * h
         if k % scenario.exchange_every == 0 and any(c.mode == MODE_ADAPTIVE for c in controllers):
-            W = np.array([c.weights.ravel() for c in controllers])
+            W = np.array([published(b, c.weights).ravel() for b, c in zip(triggers, controllers)])
             W_sum = [row.reshape(6, -1) for row in A @ W]
         new = [c.step(t, h, x[i][:6], eta_d, eta_d_dot, W_sum[i], degrees[i]) for i, c in enumerate(controllers)]
+        for b, c in zip(triggers, controllers):  # the event check at the end of the step, as in the FMU
+            if b is not None:
+                b.update(t + h, c.weights)
         applied = new if gauss_seidel else taus
         for i, (model, substeps) in enumerate(plants):
             x[i] = model.step(t, x[i], applied[i], h, substeps)
@@ -102,4 +108,4 @@ def run_direct(scenario: Scenario | str, record: bool = False) -> DirectResult:
     wall = wallclock.perf_counter() - wall0
     if record:
         history = {k: np.array(v) for k, v in history.items()}
-    return DirectResult(scenario.steps, wall, maxima, np.array(x), history, controllers)
+    return DirectResult(scenario.steps, wall, maxima, np.array(x), history, controllers, triggers)

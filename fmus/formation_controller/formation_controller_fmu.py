@@ -3,6 +3,8 @@
 A thin adapter over :mod:`auh_formation.controller`; see docs/fmus/formation_controller.md
 for the port table. The FMU does not know the graph: the master writes the neighbour
 sum ``W_sum[j,k] = sum_k' a_ik' W_hat_k'[j,k]`` and the ``degree``, and reads ``W_hat``.
+With event triggering on (``trigger_abs`` or ``trigger_rel`` > 0) the ``W_hat`` outputs
+carry the last broadcast weights ``W_b`` (:mod:`auh_formation.broadcast`).
 """
 
 from dataclasses import fields, replace
@@ -11,6 +13,7 @@ import numpy as np
 from pythonfmu.enums import Fmi2Status
 
 from auh_formation import __version__
+from auh_formation.broadcast import TRIGGER_INFO, make_trigger, published, trigger_from_parameters
 from auh_formation.controller import PARAMETER_INFO, ControllerParameters, controller_from_parameters
 from auh_formation.controller import FormationController as ControllerCore
 from auh_formation.fmi_ports import (
@@ -39,7 +42,7 @@ class FormationController(PortSlave):
     description = "Prescribed-performance formation controller with cooperative RBF learning (Wu, Song, Huang 2024)"
     author = "auh-formation"
     version = __version__
-    state_attributes = ("core", "_stale")
+    state_attributes = ("core", "_stale", "trigger")
 
     def __init__(self, nodes: int = 200, **kwargs):
         super().__init__(**kwargs)
@@ -61,6 +64,8 @@ class FormationController(PortSlave):
             ports.scalar(name, value, PARAMETER, unit, text)
         ports.scalar("experience_file", "", PARAMETER, None, "experience file to start from (learning = experience or to seed W_bar)")
         ports.scalar("experience_out", "", PARAMETER, None, "where to write W_bar when the learning window closes ('' = do not write)")
+        for name, (unit, text) in TRIGGER_INFO.items():
+            ports.scalar(name, 0.0, PARAMETER, unit, text)
         self.eta = ports.vector("eta", np.zeros(6), INPUT, POSE_UNITS, "measured pose of this AUH", DOF_NAMES)
         self.eta_d = ports.vector("eta_d", np.zeros(6), INPUT, POSE_UNITS, "leader pose", DOF_NAMES)
         self.eta_d_dot = ports.vector("eta_d_dot", np.zeros(6), INPUT, VELOCITY_UNITS, "leader pose rate", DOF_NAMES)
@@ -87,7 +92,10 @@ class FormationController(PortSlave):
         ports.scalar("funnel_violation", False, OUTPUT, None, "|e1| >= beta in some DOF during the last step")
         ports.scalar("funnel_violations", 0, OUTPUT, None, "steps with a funnel violation so far")
         ports.scalar("switch_time", -1.0, OUTPUT, "s", "time of the switch to experience (-1 before)")
+        ports.scalar("broadcasts", 0, OUTPUT, None, "weight broadcasts so far, the one at t0 included "
+                     "(without triggering every step broadcasts)")
         self.core = None
+        self.trigger = None  # EventTrigger, or None without triggering
         self._stale = False
 
     def exit_initialization_mode(self):
@@ -96,6 +104,8 @@ class FormationController(PortSlave):
             experience = Experience.load(experience_file, params.network) if experience_file else None
             self.core = ControllerCore(params, experience)
             self.tau[:] = self.core.initialize(self.time, self.eta.copy(), self.eta_d.copy(), self.eta_d_dot.copy())
+            self.trigger = make_trigger(trigger_from_parameters(self.ports.parameters()), self.time, self.core.weights)
+            self.broadcasts = 1
         except Exception as err:  # ParameterError, ExperienceError, FunnelError
             fail(self, f"{self.instance_name}: {err}")
         self._publish()
@@ -110,6 +120,12 @@ class FormationController(PortSlave):
             return False
         self.tau[:] = tau
         self.time = current_time + step_size
+        # the event check, at the end of the step on the updated weights (docs/deviations.md D28)
+        trigger = self.trigger
+        if trigger is None:
+            self.broadcasts += 1
+        elif trigger.update(self.time, core.weights):
+            self.broadcasts = trigger.broadcasts
         self._publish()
         if self.funnel_violation and not was_violated:
             dofs = ", ".join(DOF_NAMES[j] for j in np.flatnonzero(core.violated))
@@ -142,7 +158,7 @@ class FormationController(PortSlave):
     def _refresh(self):
         if self._stale:
             core, d = self.core, self.diagnostics
-            self.W_hat[:] = core.weights.ravel()
+            self.W_hat[:] = published(self.trigger, core.weights).ravel()
             d["e1"][:], d["z1"][:], d["z2"][:], d["beta"][:] = core.e1, core.z1, core.z2, core.beta
             d["x2_hat"][:], d["d_hat"][:], d["F_hat"][:] = core.x2_hat, core.d_hat, core.F_hat
             self._stale = False

@@ -23,6 +23,7 @@ from auh_formation.trajectories import trajectory_from_parameters
 
 from .build import FMU_SOURCES
 from .execution import ErrorMaxima
+from .network import require_ideal
 from .runner import prepare
 from .scenario import Scenario, load_scenario
 
@@ -51,6 +52,7 @@ def defaults(md) -> dict:
 def run_direct(scenario: Scenario | str, record: bool = False) -> DirectResult:
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
+    require_ideal(scenario, "the direct run (orchestrator.direct)")
     _, descriptions, system = prepare(scenario)
     values = {inst.name: group({**defaults(descriptions[inst.role]), **inst.parameters}) for inst in system.instances}
     t0, h = scenario.start_time, scenario.step_size

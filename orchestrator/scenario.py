@@ -64,6 +64,7 @@ class Scenario:
     adjacency: np.ndarray
     directed: bool
     raw: dict
+    network: "NetworkSpec | None" = None  # orchestrator.network; None: an ideal network
 
     @property
     def steps(self) -> int:
@@ -284,6 +285,9 @@ def parse_scenario(raw: dict, source: Path | None = None) -> Scenario:
     except GraphError as err:
         raise ScenarioError(f"{label}: {err}") from None
     graph.finish()
+    from .network import parse_network  # (imported here: orchestrator.network builds on this module)
+
+    network = parse_network(top, names, A, kind == "directed", exchange_period)
     top.finish()
 
     return Scenario(
@@ -305,6 +309,7 @@ def parse_scenario(raw: dict, source: Path | None = None) -> Scenario:
         adjacency=A,
         directed=kind == "directed",
         raw=raw,
+        network=network,
     )
 
 

@@ -1,14 +1,20 @@
 """Event-triggered broadcasting (issue 11): the rule, the FMU ports and its state."""
 
+import tomllib
+
 import numpy as np
 import pytest
+import tomlw
 from fmpy.fmi1 import FMICallException
 from numpy.testing import assert_allclose
+
+from conftest import ROOT
 
 from auh_formation.broadcast import EventTrigger, TriggerParameters, broadcast_due, make_trigger
 from auh_formation.controller import ControllerParameters, FormationController
 from auh_formation.errors import ParameterError
 from auh_formation.trajectories import paper_orbit
+from orchestrator.cli import main
 
 H = 0.01
 START = np.array([20.0, -29.0, 0, 0, 0, 0])
@@ -197,3 +203,14 @@ def test_fmu_refuses_a_negative_trigger_parameter(instance, name, value):
     with pytest.raises(FMICallException):
         inst.fmu.exitInitializationMode()
     assert any(f"{name}: {value}" in text and ">= 0" in text for status, text in inst.messages if status >= 3), inst.messages
+
+
+@pytest.mark.fmu
+def test_a_negative_trigger_parameter_in_a_scenario_is_bad_input(tmp_path, capsys):
+    raw = tomllib.loads((ROOT / "scenarios" / "event_triggered.toml").read_text())
+    raw["controller"]["parameters"]["min_interval"] = -0.1
+    path = tmp_path / "s.toml"
+    path.write_text(tomlw.dumps(raw))
+    assert main(["validate", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "min_interval: -0.1 must be a finite number >= 0" in err and "Traceback" not in err

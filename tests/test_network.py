@@ -1,0 +1,361 @@
+"""The channel model (issue 11): the [network] table, the seeded per-edge channel, the consensus error."""
+
+import copy
+import math
+import re
+import tomllib
+
+import numpy as np
+import pytest
+import tomlw
+from numpy.testing import assert_allclose
+
+from conftest import ROOT
+from orchestrator.cli import main
+from orchestrator.direct import run_direct
+from orchestrator.network import Channel, GilbertElliott, consensus_error
+from orchestrator.scenario import ScenarioError, load_scenario, parse_scenario
+
+PAPER = ROOT / "scenarios" / "paper_lozenge.toml"
+RAW = tomllib.loads(PAPER.read_text())
+NAMES = ["auh1", "auh2", "auh3", "auh4"]  # the paper's 4-cycle: 1-2, 1-3, 2-4, 3-4
+T = 0.01  # the paper's exchange period
+
+
+def scenario(network=None, exchange_period=T, graph=None):
+    raw = copy.deepcopy(RAW)
+    raw["simulation"]["exchange_period"] = exchange_period
+    if network is not None:
+        raw["network"] = network
+    if graph is not None:
+        raw["graph"] = graph
+    return parse_scenario(raw, PAPER)
+
+
+def channel(network=None, values=3, W0=None, **kwargs):
+    sc = scenario(network, **kwargs)
+    W0 = np.zeros((len(NAMES), values)) if W0 is None else W0
+    return Channel(sc.network, sc.adjacency, sc.exchange_period, sc.start_time, W0), sc
+
+
+def labelled(n, values=3):
+    """Weights that say who sent them and when: W[s] = 1000 s + n (+ the value index / 10)."""
+    return 1000.0 * np.arange(len(NAMES))[:, None] + n + 0.1 * np.arange(values)[None, :]
+
+
+def sender_of(value):
+    return int(value // 1000)
+
+
+def sent_at(value):
+    return round(value % 1000)
+
+
+DIRECTED = {"kind": "directed", "adjacency": [[0, 1, 0, 0], [0, 0, 0, 1], [1, 0, 0, 0], [0, 0, 1, 0]]}  # 2->1->3->4->2
+
+
+# -- the ideal network ----------------------------------------------------------------------
+
+
+def test_no_network_table_is_an_ideal_network():
+    assert scenario().network is None
+
+
+def test_ideal_network_reproduces_A_at_W_bit_for_bit():
+    rng = np.random.default_rng(5)
+    ch, sc = channel(values=1200, W0=rng.normal(size=(4, 1200)))
+    for n in range(20):
+        W = rng.normal(size=(4, 1200)) * 10.0 ** rng.integers(-8, 3)
+        np.testing.assert_array_equal(ch.exchange(n * T, W), sc.adjacency @ W)
+    assert ch.counters(NAMES)["totals"] == {"broadcasts": 80, "delivered": 160, "lost": 0, "values_sent": 96000,
+                                            "in_flight": 0}
+
+
+def test_ideal_network_with_triggering_sums_the_last_broadcasts():
+    rng = np.random.default_rng(6)
+    ch, sc = channel(values=50)
+    held = np.zeros((4, 50))
+    for n in range(30):
+        W = rng.normal(size=(4, 50))
+        sent = rng.random(4) < 0.3
+        held[sent] = W[sent]
+        np.testing.assert_array_equal(ch.exchange(n * T, W, sent), sc.adjacency @ held)
+
+
+def test_lossless_network_table_equals_A_at_W_to_rounding():
+    rng = np.random.default_rng(7)
+    ch, sc = channel({"seed": 3}, values=1200)
+    for n in range(10):
+        W = rng.normal(size=(4, 1200))
+        assert_allclose(ch.exchange(n * T, W), sc.adjacency @ W, rtol=1e-14, atol=1e-14)
+
+
+# -- delivery, loss, delay, outages ----------------------------------------------------------
+
+
+def replay(ch, exchanges, values=3):
+    """Run ``exchanges`` exchanges of labelled weights; per exchange, what every receiver holds."""
+    seen = []
+    for n in range(exchanges):
+        ch.exchange(n * T, labelled(n, values))
+        seen.append(ch.last[:, :, 0].copy())
+    return np.array(seen)  # (exchange, receiver, sender)
+
+
+def independent_last(edges, exchanges, lost_at, lag=0):
+    """What each receiver should hold, from an independent list of lost broadcasts per edge."""
+    expected = np.zeros((exchanges, 4, 4))
+    for s, r in edges:
+        held = 0.0
+        for n in range(exchanges):
+            if n - lag >= 0 and not lost_at(s, r, n - lag):
+                held = 1000.0 * s + (n - lag)
+            expected[n, r, s] = held
+    return expected
+
+
+def stream(seed, s, r):
+    """The documented stream of edge s -> r (docs/scenarios.md), built here independently of the module."""
+    return np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(s, r))))
+
+
+EDGES = [(0, 1), (1, 0), (0, 2), (2, 0), (1, 3), (3, 1), (2, 3), (3, 2)]
+
+
+@pytest.mark.parametrize("seed, loss", [(0, 0.3), (11, 0.3), (12345, 0.05), (7, 0.9)])
+def test_bernoulli_delivery_sequence_matches_an_independent_draw(seed, loss):
+    N = 400
+    ch, _ = channel({"seed": seed, "loss": loss})
+    seen = replay(ch, N)
+    draws = {e: stream(seed, *e).random(N) for e in EDGES}
+    expected = independent_last(EDGES, N, lambda s, r, n: draws[(s, r)][n] < loss)
+    for s, r in EDGES:
+        np.testing.assert_array_equal(seen[:, r, s], expected[:, r, s], err_msg=f"edge {s}->{r}")
+    lost = sum(int(np.sum(draws[e] < loss)) for e in EDGES)
+    totals = ch.counters(NAMES)["totals"]
+    assert totals["lost"] == lost and totals["delivered"] == 8 * N - lost
+
+
+def independent_gilbert_elliott(seed, s, r, N, p_bad, p_good, loss_good, loss_bad):
+    rng = stream(seed, s, r)
+    bad, out = False, []
+    for _ in range(N):
+        u, v = rng.random(), rng.random()
+        bad = (u >= p_good) if bad else (u < p_bad)
+        out.append(v < (loss_bad if bad else loss_good))
+    return out
+
+
+@pytest.mark.parametrize("p_bad, p_good, loss_good, loss_bad", [(0.05, 0.2, 0.02, 0.8), (0.3, 0.3, 0.0, 1.0)])
+def test_gilbert_elliott_sequence_matches_an_independent_draw(p_bad, p_good, loss_good, loss_bad):
+    N, seed = 300, 21
+    burst = {"p_bad": p_bad, "p_good": p_good, "loss_good": loss_good, "loss_bad": loss_bad}
+    ch, _ = channel({"seed": seed, "burst": burst})
+    seen = replay(ch, N)
+    lost = {e: independent_gilbert_elliott(seed, *e, N, p_bad, p_good, loss_good, loss_bad) for e in EDGES}
+    expected = independent_last(EDGES, N, lambda s, r, n: lost[(s, r)][n])
+    np.testing.assert_array_equal(seen, expected)
+
+
+@pytest.mark.parametrize(
+    "p_bad, p_good, loss_good, loss_bad",
+    [(0.05, 0.2, 0.02, 0.8), (0.01, 0.09, 0.0, 1.0), (0.2, 0.6, 0.1, 0.5)],
+)
+def test_gilbert_elliott_stationary_loss_rate(p_bad, p_good, loss_good, loss_bad):
+    N = 25000
+    ch, _ = channel({"seed": 99, "burst": {"p_bad": p_bad, "p_good": p_good, "loss_good": loss_good,
+                                          "loss_bad": loss_bad}}, values=1)
+    W = np.zeros((4, 1))
+    for n in range(N):
+        ch.exchange(n * T, W)
+    rate = ch.lost.sum() / (8 * N)
+    analytic = (p_good * loss_good + p_bad * loss_bad) / (p_bad + p_good)  # by hand, the stationary weighting
+    assert GilbertElliott(p_bad, p_good, loss_good, loss_bad).stationary_loss == pytest.approx(analytic, rel=1e-12)
+    # 8 N correlated draws: the state's correlation time is 1 / (p_bad + p_good) broadcasts
+    sigma = math.sqrt(analytic * (1 - analytic) / (8 * N) * (1 + 2 / (p_bad + p_good)))
+    assert abs(rate - analytic) < 5 * sigma, (rate, analytic, sigma)
+
+
+@pytest.mark.parametrize("periods", [0, 1, 3, 10])
+def test_delay_of_k_periods_delivers_exactly_k_exchanges_later(periods):
+    N = 40
+    ch, _ = channel({"delay": periods * 0.02}, exchange_period=0.02)
+    seen = []
+    for n in range(N):
+        ch.exchange(n * 0.02, labelled(n))
+        seen.append(ch.last[:, :, 0].copy())
+    expected = independent_last(EDGES, N, lambda s, r, n: False, lag=periods)
+    np.testing.assert_array_equal(np.array(seen), expected)
+    assert ch.counters(NAMES)["totals"]["in_flight"] == 8 * periods
+
+
+def test_per_link_delay_and_loss_override_the_default():
+    N = 30
+    ch, _ = channel({"delay": 0.01, "links": [{"edge": ["auh1", "auh2"], "delay": 0.05, "loss": 0.0},
+                                              {"edge": ["auh3", "auh4"], "loss": 1.0}]})
+    seen = replay(ch, N)
+    lag = {e: 5 if e in ((0, 1), (1, 0)) else 1 for e in EDGES}
+    for s, r in EDGES:
+        dead = (s, r) in ((2, 3), (3, 2))
+        expected = independent_last([(s, r)], N, lambda *_: dead, lag=lag[(s, r)])
+        np.testing.assert_array_equal(seen[:, r, s], expected[:, r, s], err_msg=f"{s}->{r}")
+
+
+@pytest.mark.parametrize(
+    "outage, down",
+    [
+        ({"edge": ["auh1", "auh2"], "start": 0.1, "stop": 0.25}, {(0, 1), (1, 0)}),  # undirected: both ways
+        ({"agent": "auh4", "start": 0.0, "stop": 0.05}, {(3, 1), (3, 2)}),  # an AUH silent: what it sends
+        ({"edge": ["auh2", "auh4"], "start": 0.3, "stop": 10.0}, {(1, 3), (3, 1)}),
+    ],
+)
+def test_outage_intervals_are_honoured(outage, down):
+    N, seed, loss = 40, 4, 0.2
+    with_outage = replay(channel({"seed": seed, "loss": loss, "outages": [outage]})[0], N)
+    draws = {e: stream(seed, *e).random(N) for e in EDGES}
+
+    def lost(s, r, n):
+        return draws[(s, r)][n] < loss or ((s, r) in down and outage["start"] <= n * T < outage["stop"] - 1e-12)
+
+    np.testing.assert_array_equal(with_outage, independent_last(EDGES, N, lost))
+    # the outage changed nothing else: every other edge as without it, draw for draw
+    without = replay(channel({"seed": seed, "loss": loss})[0], N)
+    for s, r in set(EDGES) - down:
+        np.testing.assert_array_equal(with_outage[:, r, s], without[:, r, s])
+
+
+def test_directed_graph_links_and_outages_are_one_way():
+    N = 20
+    outage = {"edge": ["auh2", "auh1"], "start": 0.0, "stop": 0.1}
+    ch, sc = channel({"outages": [outage]}, graph=DIRECTED)
+    seen = replay(ch, N)
+    edges = [(1, 0), (0, 2), (2, 3), (3, 1)]  # A[r, s] > 0
+    expected = independent_last(edges, N, lambda s, r, n: (s, r) == (1, 0) and n * T < 0.1 - 1e-12)
+    np.testing.assert_array_equal(seen, expected)
+    with pytest.raises(ScenarioError, match=r"network.links\[0\].edge: .*auh1 does not send to auh2"):
+        scenario({"links": [{"edge": ["auh1", "auh2"], "delay": 0.01}]}, graph=DIRECTED)
+
+
+def test_same_seed_same_bytes_and_another_seed_other_draws():
+    runs = []
+    for seed in (8, 8, 9):
+        ch, _ = channel({"seed": seed, "loss": 0.3, "delay": 0.02}, values=20)
+        out = b"".join(ch.exchange(n * T, labelled(n, 20)).tobytes() for n in range(200))
+        runs.append((out, ch.counters(NAMES)))
+    assert runs[0] == runs[1]
+    assert runs[0][0] != runs[2][0]
+
+
+def test_counters_balance():
+    ch, _ = channel({"seed": 1, "loss": 0.25, "delay": 0.03}, values=7)
+    rng = np.random.default_rng(2)
+    for n in range(500):
+        ch.exchange(n * T, labelled(n, 7), rng.random(4) < 0.5)
+    c = ch.counters(NAMES)
+    for i, name in enumerate(NAMES):
+        a = c["agents"][name]
+        assert a["values_sent"] == 7 * a["broadcasts"]
+    t = c["totals"]
+    assert t["delivered"] + t["lost"] + t["in_flight"] == sum(2 * c["agents"][n]["broadcasts"] for n in NAMES)
+
+
+# -- the consensus error ---------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "W, expected",
+    [
+        ([[1.0, 0.0], [3.0, 0.0]], 0.5),  # mean (2, 0); both 1 away: 1 / 2
+        ([[1.0, 1.0], [1.0, 1.0], [1.0, 1.0]], 0.0),
+        ([[3.0, 4.0], [0.0, 0.0], [0.0, 0.0]], 2.0),  # mean (1, 4/3), |.| = 5/3; auh1 is (2, 8/3) away: 10/3
+        ([[0.0, 0.0], [0.0, 0.0]], 0.0),
+        ([[1.0, 0.0], [-1.0, 0.0]], math.inf),  # the mean is zero, the weights are not
+    ],
+)
+def test_consensus_error_against_a_hand_computation(W, expected):
+    assert consensus_error(np.array(W)) == pytest.approx(expected, rel=1e-14)
+
+
+def test_consensus_error_takes_matrices_per_agent():
+    W = np.zeros((2, 6, 200))
+    W[0, 1, 3], W[1, 1, 3] = 2.0, 4.0
+    assert consensus_error(W) == pytest.approx(1.0 / 3.0, rel=1e-14)
+
+
+# -- validation -------------------------------------------------------------------------------
+
+LINK = {"edge": ["auh1", "auh2"]}
+CASES = [
+    ("not a table", 3, r"network: must be a table"),
+    ("unknown key", {"los": 0.3}, r"network.los: unknown key \(known keys here: .*loss"),
+    ("seed not whole", {"seed": 1.5}, r"network.seed: expected a whole number >= 0, got 1.5"),
+    ("seed negative", {"seed": -1}, r"network.seed: expected a whole number >= 0"),
+    ("seed a string", {"seed": "abc"}, r"network.seed: expected a whole number"),
+    ("negative delay", {"delay": -0.1}, r"network.delay: must be >= 0 s"),
+    ("delay off the grid", {"delay": 0.015}, r"network.delay: 0.015 s is not a whole number of exchange periods"),
+    ("delay a string", {"delay": "long"}, r"network.delay: expected a number"),
+    ("loss above 1", {"loss": 1.5}, r"network.loss: is a probability, must lie in \[0, 1\], got 1.5"),
+    ("loss negative", {"loss": -0.1}, r"network.loss: is a probability"),
+    ("loss not finite", {"loss": float("nan")}, r"network.loss: must be finite"),
+    ("loss and burst", {"loss": 0.1, "burst": {"p_bad": 0.1, "p_good": 0.5}}, r"network.burst: give either loss"),
+    ("burst without p_good", {"burst": {"p_bad": 0.1}}, r"network.burst.p_good: is required"),
+    ("burst p_bad above 1", {"burst": {"p_bad": 2.0, "p_good": 0.5}}, r"network.burst.p_bad: is a probability"),
+    ("burst stuck", {"burst": {"p_bad": 0.0, "p_good": 0.0}}, r"network.burst.p_good: p_bad \+ p_good must be > 0"),
+    ("burst loss_bad negative", {"burst": {"p_bad": 0.1, "p_good": 0.5, "loss_bad": -1.0}},
+     r"network.burst.loss_bad: is a probability"),
+    ("burst unknown key", {"burst": {"p_bad": 0.1, "p_good": 0.5, "p_ugly": 0.1}}, r"network.burst.p_ugly: unknown key"),
+    ("links not an array", {"links": {"edge": ["auh1", "auh2"]}}, r"network.links: expected an array"),
+    ("link without edge", {"links": [{"delay": 0.01}]}, r"network.links\[0\].edge: is required"),
+    ("link edge of one name", {"links": [{"edge": ["auh1"]}]}, r"network.links\[0\].edge: expected \[sender, receiver\]"),
+    ("link unknown agent", {"links": [{"edge": ["auh1", "auh9"]}]}, r"network.links\[0\].edge: 'auh9' is not an agent name"),
+    ("link not in the graph", {"links": [{"edge": ["auh1", "auh4"]}]},
+     r"network.links\[0\].edge: .*auh1 does not send to auh4 in the graph"),
+    ("link self-loop", {"links": [{"edge": ["auh2", "auh2"]}]}, r"network.links\[0\].edge: .*does not send to itself"),
+    ("link listed twice", {"links": [LINK, {"edge": ["auh2", "auh1"]}]}, r"network.links\[1\].edge: .*listed twice"),
+    ("link delay off the grid", {"links": [{**LINK, "delay": 0.005}]}, r"network.links\[0\].delay: 0.005 s is not a whole"),
+    ("link loss above 1", {"links": [{**LINK, "loss": 3.0}]}, r"network.links\[0\].loss: is a probability"),
+    ("link unknown key", {"links": [{**LINK, "latency": 0.1}]}, r"network.links\[0\].latency: unknown key"),
+    ("outage with edge and agent", {"outages": [{**LINK, "agent": "auh1", "start": 1.0, "stop": 2.0}]},
+     r"network.outages\[0\].edge: give exactly one of edge"),
+    ("outage with neither", {"outages": [{"start": 1.0, "stop": 2.0}]}, r"network.outages\[0\].edge: give exactly one"),
+    ("outage unknown agent", {"outages": [{"agent": "auh7", "start": 1.0, "stop": 2.0}]},
+     r"network.outages\[0\].agent: 'auh7' is not an agent name"),
+    ("outage stop before start", {"outages": [{**LINK, "start": 5.0, "stop": 5.0}]},
+     r"network.outages\[0\].stop: must exceed start = 5 s"),
+    ("outage without start", {"outages": [{**LINK, "stop": 5.0}]}, r"network.outages\[0\].start: is required"),
+    ("outage unknown key", {"outages": [{**LINK, "start": 1.0, "stop": 2.0, "until": 3}]},
+     r"network.outages\[0\].until: unknown key"),
+    ("outage edge not in the graph", {"outages": [{"edge": ["auh2", "auh3"], "start": 1.0, "stop": 2.0}]},
+     r"network.outages\[0\].edge: .*auh2 does not send to auh3"),
+]
+
+
+@pytest.mark.parametrize("what, network, message", CASES, ids=[c[0] for c in CASES])
+def test_every_network_field_is_validated_by_name(what, network, message):
+    with pytest.raises(ScenarioError) as err:
+        scenario(network)
+    assert re.search(message, str(err.value)), str(err.value)
+    assert str(err.value).startswith(str(PAPER))
+
+
+@pytest.mark.parametrize("what, network, message", [c for c in CASES if c[0] in ("loss above 1", "link not in the graph")])
+def test_network_errors_exit_2_from_the_command_line(tmp_path, capsys, what, network, message):
+    raw = copy.deepcopy(RAW)
+    raw["network"] = network
+    path = tmp_path / "scenario.toml"
+    path.write_text(tomlw.dumps(raw))
+    assert main(["validate", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("auh-formation: error: ") and re.search(message, err) and "Traceback" not in err
+
+
+def test_the_direct_run_refuses_a_non_ideal_network_instead_of_ignoring_it():
+    with pytest.raises(ScenarioError, match=r"paper_lozenge.toml: network: the direct run .* does not model"):
+        run_direct(scenario({"loss": 0.3}))
+
+
+def test_the_lossy_scenario_describes_what_it_says():
+    net = load_scenario(ROOT / "scenarios" / "lossy_network.toml").network
+    assert (net.default.loss, net.default.delay, net.default.burst) == (0.3, 0.1, None)
+    (outage,) = net.outages
+    assert outage.stop - outage.start == 20.0 and outage.pairs == {(0, 1), (1, 0)}

@@ -23,7 +23,7 @@ from auh_formation.trajectories import trajectory_from_parameters
 
 from .build import FMU_SOURCES
 from .execution import ErrorMaxima
-from .network import require_ideal
+from .network import Channel, consensus_error
 from .runner import prepare
 from .scenario import Scenario, load_scenario
 
@@ -37,6 +37,7 @@ class DirectResult:
     history: dict | None  # time, eta, F, F_hat, d_hat (n, agents, 6), eta_d (n, 6) at the output interval
     controllers: list
     triggers: list  # EventTrigger or None per agent (auh_formation.broadcast)
+    channel: Channel  # the network (orchestrator.network), with its counters
 
 
 def defaults(md) -> dict:
@@ -52,7 +53,6 @@ def defaults(md) -> dict:
 def run_direct(scenario: Scenario | str, record: bool = False) -> DirectResult:
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
-    require_ideal(scenario, "the direct run (orchestrator.direct)")
     _, descriptions, system = prepare(scenario)
     values = {inst.name: group({**defaults(descriptions[inst.role]), **inst.parameters}) for inst in system.instances}
     t0, h = scenario.start_time, scenario.step_size
@@ -74,8 +74,10 @@ def run_direct(scenario: Scenario | str, record: bool = False) -> DirectResult:
     taus = [c.tau.copy() for c in controllers]
     maxima = ErrorMaxima(np.array([a.offset for a in system.agents]),
                          [c.params.t_f for c in controllers], [c.params.t_b for c in controllers])
-    history = {"time": [], "eta": [], "eta_d": [], "F": [], "F_hat": [], "d_hat": []} if record else None
+    history = {"time": [], "eta": [], "eta_d": [], "F": [], "F_hat": [], "d_hat": [], "consensus": []} if record else None
     W_sum = [None] * len(controllers)
+    channel = Channel(scenario.network, A, scenario.exchange_period, t0, published_weights(triggers, controllers))
+    carried = [0] * len(controllers)  # each trigger's broadcast count at the last exchange
     gauss_seidel = scenario.algorithm == "gauss-seidel"
     wall0 = wallclock.perf_counter()
 
@@ -89,13 +91,16 @@ def run_direct(scenario: Scenario | str, record: bool = False) -> DirectResult:
             history["F"].append([model.lumped_uncertainty(xi[:6], xi[6:]) for (model, _), xi in zip(plants, x)])
             history["F_hat"].append([c.F_hat.copy() for c in controllers])
             history["d_hat"].append([c.d_hat.copy() for c in controllers])
+            history["consensus"].append(consensus_error(np.array([c.weights for c in controllers])))
 
     observe(t0, eta_d)
     for k in range(scenario.steps):
         t = t0 + k * h
         if k % scenario.exchange_every == 0 and any(c.mode == MODE_ADAPTIVE for c in controllers):
-            W = np.array([published(b, c.weights).ravel() for b, c in zip(triggers, controllers)])
-            W_sum = [row.reshape(6, -1) for row in A @ W]
+            # without triggering every exchange carries a broadcast; with it, only a new one
+            sent = np.array([b is None or b.broadcasts != n for b, n in zip(triggers, carried)])
+            carried = [b.broadcasts if b is not None else 0 for b in triggers]
+            W_sum = [row.reshape(6, -1) for row in channel.exchange(t, published_weights(triggers, controllers), sent)]
         new = [c.step(t, h, x[i][:6], eta_d, eta_d_dot, W_sum[i], degrees[i]) for i, c in enumerate(controllers)]
         for b, c in zip(triggers, controllers):  # the event check at the end of the step, as in the FMU
             if b is not None:
@@ -110,4 +115,9 @@ def run_direct(scenario: Scenario | str, record: bool = False) -> DirectResult:
     wall = wallclock.perf_counter() - wall0
     if record:
         history = {k: np.array(v) for k, v in history.items()}
-    return DirectResult(scenario.steps, wall, maxima, np.array(x), history, controllers, triggers)
+    return DirectResult(scenario.steps, wall, maxima, np.array(x), history, controllers, triggers, channel)
+
+
+def published_weights(triggers: list, controllers: list) -> np.ndarray:
+    """What each AUH publishes (its last broadcast with triggering), one flattened row per AUH."""
+    return np.array([published(b, c.weights).ravel() for b, c in zip(triggers, controllers)])

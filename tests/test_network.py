@@ -13,7 +13,7 @@ from numpy.testing import assert_allclose
 from conftest import ROOT
 from orchestrator.cli import main
 from orchestrator.direct import run_direct
-from orchestrator.network import Channel, GilbertElliott, consensus_error
+from orchestrator.network import Channel, GilbertElliott, consensus_error, require_ideal
 from orchestrator.scenario import ScenarioError, load_scenario, parse_scenario
 
 PAPER = ROOT / "scenarios" / "paper_lozenge.toml"
@@ -349,9 +349,40 @@ def test_network_errors_exit_2_from_the_command_line(tmp_path, capsys, what, net
     assert err.startswith("auh-formation: error: ") and re.search(message, err) and "Traceback" not in err
 
 
-def test_the_direct_run_refuses_a_non_ideal_network_instead_of_ignoring_it():
-    with pytest.raises(ScenarioError, match=r"paper_lozenge.toml: network: the direct run .* does not model"):
-        run_direct(scenario({"loss": 0.3}))
+def test_hosts_without_a_channel_refuse_a_non_ideal_network_by_name():
+    require_ideal(scenario(), "this host")  # an ideal network passes
+    with pytest.raises(ScenarioError, match=r"paper_lozenge.toml: network: this host does not model a non-ideal"):
+        require_ideal(scenario({"loss": 0.3}), "this host")
+
+
+def two_auh(network, stop_time=2.0):
+    raw = tomllib.loads((ROOT / "scenarios" / "two_auh.toml").read_text())
+    raw["simulation"]["stop_time"] = stop_time
+    if network is not None:
+        raw["network"] = network
+    return parse_scenario(raw, ROOT / "scenarios" / "two_auh.toml")
+
+
+@pytest.mark.parametrize(
+    "network, same_as_ideal",
+    [({"seed": 1}, True), ({"seed": 1, "loss": 0.3, "delay": 0.05}, False), ({"loss": 1.0}, False)],
+)
+def test_the_direct_run_goes_through_the_channel(network, same_as_ideal):
+    ideal = run_direct(two_auh(None))
+    run = run_direct(two_auh(network))
+    W = np.array([c.W_hat for c in run.controllers])
+    W_ideal = np.array([c.W_hat for c in ideal.controllers])
+    if same_as_ideal:  # a lossless, undelayed channel: the ideal exchange to rounding
+        assert_allclose(W, W_ideal, rtol=1e-9, atol=1e-15)
+        assert_allclose(run.states, ideal.states, rtol=1e-12, atol=1e-12)
+    else:
+        assert np.abs(W - W_ideal).max() > 1e-6 * np.abs(W_ideal).max()
+    c = run.channel.counters(["port", "starboard"])["totals"]
+    assert c["broadcasts"] == 2 * run.steps  # one per AUH per exchange, no triggering
+    assert c["delivered"] + c["lost"] + c["in_flight"] == c["broadcasts"]  # one neighbour each
+    if network.get("loss") == 1.0:
+        assert c["delivered"] == 0
+        np.testing.assert_array_equal(run.channel.W_sum, 0.0)  # only the t0 weights, zero, were ever held
 
 
 def test_the_lossy_scenario_describes_what_it_says():

@@ -86,8 +86,14 @@ def broadcast_due(W: np.ndarray, W_b: np.ndarray, elapsed: float, params: Trigge
     """
     if elapsed < params.min_interval - TIME_TOLERANCE:
         return False
-    gap = float(np.linalg.norm(W - W_b))
-    return gap > 0.0 and gap >= params.trigger_abs + params.trigger_rel * float(np.linalg.norm(W))
+    gap = _frobenius(W - W_b)
+    return gap > 0.0 and gap >= params.trigger_abs + params.trigger_rel * _frobenius(W)
+
+
+def _frobenius(W: np.ndarray) -> float:
+    """``||W||_F``, as numpy.linalg.norm computes it (sqrt of the dot product), without its overhead."""
+    w = W.ravel()
+    return math.sqrt(float(w @ w))
 
 
 class EventTrigger:

@@ -296,7 +296,10 @@ class Channel:
         self.edges = [_EdgeChannel(s, r, spec.link(s, r), spec.seed, exchange_period)
                       for s in range(n) for r in range(n) if self.A[r, s] > 0] if spec is not None else []
         self.out_degree = np.count_nonzero(self.A > 0, axis=0)
-        self.last = np.repeat(W0[None], n, axis=0)  # last[r, s]: the weights r last received from s
+        # last[r, s]: the weights r last received from s; in an ideal network every receiver
+        # holds the same, so one (n, values) array serves as every last[r]
+        self.held = W0.copy()
+        self.last = np.broadcast_to(self.held, (n, *W0.shape)) if spec is None else np.repeat(W0[None], n, axis=0)
         self.W_sum = self.A @ W0
         self.broadcasts = np.zeros(n, dtype=np.int64)
         self.delivered = np.zeros(n, dtype=np.int64)
@@ -336,16 +339,22 @@ class Channel:
         numpy.ndarray
             ``W_sum[i] = sum_k a_ik W_last_ik``, shape ``(n, values)`` (owned by the channel).
         """
-        sent = np.ones(len(self.A), dtype=bool) if sent is None else np.asarray(sent, dtype=bool)
+        everyone = sent is None
+        sent = np.ones(len(self.A), dtype=bool) if everyone else np.asarray(sent, dtype=bool)
         self.broadcasts += sent
         if self.spec is None:  # ideal: every broadcast arrives at once, so all receivers hold the same view
-            self.delivered += sent * self.out_degree
-            if sent.any():
-                self.last[:, sent] = W[sent]
-                self.W_sum = self.A @ self.last[0]  # bit for bit the master's A @ W
+            self.delivered += self.out_degree if everyone else sent * self.out_degree
+            if everyone or sent.all():
+                self.held[...] = W
+            elif sent.any():
+                self.held[sent] = W[sent]
+            else:
+                return self.W_sum
+            self.W_sum = self.A @ self.held  # bit for bit the master's A @ W
             return self.W_sum
         now = self.exchange_index(t)
         changed = set()
+        payloads = {}  # one copy per broadcast, shared by the messages to every neighbour
         for edge in self.edges:
             s = edge.sender
             if sent[s]:
@@ -353,7 +362,9 @@ class Channel:
                 if lost or any(o.covers(s, edge.receiver, t) for o in self.spec.outages):
                     self.lost[s] += 1
                 else:
-                    edge.in_flight.append((now + edge.lag, W[s].copy()))
+                    if s not in payloads:
+                        payloads[s] = W[s].copy()
+                    edge.in_flight.append((now + edge.lag, payloads[s]))
             while edge.in_flight and edge.in_flight[0][0] <= now:
                 self.last[edge.receiver, s] = edge.in_flight.popleft()[1]
                 self.delivered[s] += 1

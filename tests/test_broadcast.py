@@ -15,6 +15,7 @@ from auh_formation.controller import ControllerParameters, FormationController
 from auh_formation.errors import ParameterError
 from auh_formation.trajectories import paper_orbit
 from orchestrator.cli import main
+from orchestrator.direct import run_direct
 
 H = 0.01
 START = np.array([20.0, -29.0, 0, 0, 0, 0])
@@ -214,3 +215,13 @@ def test_a_negative_trigger_parameter_in_a_scenario_is_bad_input(tmp_path, capsy
     assert main(["validate", str(path)]) == 2
     err = capsys.readouterr().err
     assert "min_interval: -0.1 must be a finite number >= 0" in err and "Traceback" not in err
+
+
+@pytest.mark.scenario
+def test_event_triggered_scenario_meets_its_target():
+    # the target: every error below 0.03 after t_f, at most 10 % of the steps broadcasting
+    run = run_direct(ROOT / "scenarios" / "event_triggered.toml")
+    assert run.maxima.max_after_tf.max() < 0.03
+    counts = np.array([b.broadcasts for b in run.triggers])
+    assert np.all(counts <= 0.1 * run.steps), counts
+    assert np.all(counts > 10), counts  # and the weights are exchanged, not frozen at t0

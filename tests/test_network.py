@@ -390,3 +390,16 @@ def test_the_lossy_scenario_describes_what_it_says():
     assert (net.default.loss, net.default.delay, net.default.burst) == (0.3, 0.1, None)
     (outage,) = net.outages
     assert outage.stop - outage.start == 20.0 and outage.pairs == {(0, 1), (1, 0)}
+
+
+@pytest.mark.scenario
+def test_lossy_scenario_still_tracks_and_loses_what_it_says():
+    run = run_direct(ROOT / "scenarios" / "lossy_network.toml")
+    assert run.maxima.max_after_tf.max() < 0.03
+    t = run.channel.counters(NAMES)["totals"]
+    sent = t["delivered"] + t["lost"] + t["in_flight"]
+    # 30 % Bernoulli on every message, plus the 70 % that would have passed over auh1-auh2 for
+    # 20 s = 2,000 exchanges, both ways: 0.3 + 0.7 * 4000 / sent
+    expected = 0.3 + 0.7 * 4000 / sent
+    sigma = math.sqrt(0.3 * 0.7 / sent)
+    assert abs(t["lost"] / sent - expected) < 5 * sigma

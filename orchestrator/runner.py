@@ -25,6 +25,7 @@ import auh_formation
 from auh_formation.files import atomic_write_text
 
 from .formation.fmu_files import check_fmu_file
+from .formation.network import require_ideal
 from .formation.scenario import Scenario, ScenarioError, load_scenario
 from .formation.structure import Formation, formation
 from .master.execution import Execution, Outcome, read_descriptions
@@ -144,6 +145,7 @@ def run_scenario(scenario: Scenario | str | Path, out_dir: str | Path | None = N
         scenario = scenario.with_stop_time(stop_time)
     folder = RunFolder(out_dir if out_dir is not None else fresh_path(default_run_dir(scenario.name)), overwrite,
                        "--out" if out_dir is not None else "out_dir")
+    require_ideal(scenario, "the co-simulation master")  # until the channel is a function of the master
     form = prepare(scenario, build_dir, log)  # bad input fails here, before any folder exists
     with staged(folder) as run_dir:  # the controllers write their experience files into the run folder
         form = formation(scenario, form.fmus, form.descriptions, run_dir)

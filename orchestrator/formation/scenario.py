@@ -26,7 +26,7 @@ from .graph import GraphError, adjacency_from_edges, check_adjacency
 ALGORITHMS = ("jacobi", "gauss-seidel")
 ROLES = ("leader", "plant", "controller")
 LEARNING_MODES = ("adaptive", "learn_then_experience", "experience", "off")
-TABLES = ("scenario", "simulation", "fmus", "leader", "plant", "controller", "learning", "agents", "graph")
+TABLES = ("scenario", "simulation", "fmus", "leader", "plant", "controller", "learning", "agents", "graph", "network")
 
 #: Bounds of the sizes (inclusive), checked before anything is built (docs/scenarios.md).
 MAX_CONTROLLER_NODES = 2000  # RBF nodes per sub-network: 12 FMU ports per node, built into the controller
@@ -85,6 +85,7 @@ class Scenario:
     adjacency: np.ndarray
     directed: bool
     raw: dict
+    network: "NetworkSpec | None" = None  # orchestrator.formation.network; None: an ideal network
 
     @property
     def steps(self) -> int:
@@ -333,6 +334,9 @@ def parse_scenario(raw: dict, source: Path | None = None) -> Scenario:
     except GraphError as err:
         raise ScenarioError(f"{label}: {err}") from None
     graph.finish()
+    from .network import parse_network  # (imported here: orchestrator.formation.network builds on this module)
+
+    network = parse_network(top, names, A, kind == "directed", exchange_period)
     top.finish()
 
     return Scenario(
@@ -355,6 +359,7 @@ def parse_scenario(raw: dict, source: Path | None = None) -> Scenario:
         adjacency=A,
         directed=kind == "directed",
         raw=raw,
+        network=network,
     )
 
 

@@ -27,6 +27,7 @@ from lxml.builder import ElementMaker
 
 from auh_formation.files import atomic_write_text
 
+from ..formation.network import require_ideal
 from ..formation.scenario import Scenario, ScenarioError
 from ..formation.structure import Formation, weight_ports
 from ..master.execution import Execution
@@ -94,6 +95,7 @@ def export_scenario(scenario: Scenario, fmt: str, out: str | Path, check_step: b
     """
     if fmt not in FORMATS:
         raise ScenarioError(f"--format: {fmt!r} is not one of {', '.join(FORMATS)}")
+    require_ideal(scenario, "an OSP or SSP export (their connections cannot delay or lose messages)")
     form = prepare(scenario)
     out = Path(out)
     if fmt == "osp":

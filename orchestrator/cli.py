@@ -250,16 +250,14 @@ def cmd_plot(args) -> int:
 
 
 def cmd_export(args) -> int:
-    from .formation.scenario import ScenarioError, load_scenario, parse_scenario
+    from .formation.scenario import ScenarioError, load_scenario, with_overrides
     from .outputs.export import export_scenario
 
     try:
         scenario = load_scenario(args.scenario)
         if args.step_size is not None:
-            raw = dict(scenario.raw)
-            raw["simulation"] = {**raw.get("simulation", {}), "step_size": args.step_size,
-                                 "exchange_period": args.step_size}
-            scenario = parse_scenario(raw, scenario.source)
+            scenario = with_overrides(scenario, {"simulation.step_size": args.step_size,
+                                                 "simulation.exchange_period": args.step_size})
         path = export_scenario(scenario, args.format, args.out)
     except (ScenarioError, InputError) as err:
         return _bad_input(err)

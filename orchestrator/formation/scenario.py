@@ -12,7 +12,9 @@ import copy
 import hashlib
 import json
 import math
+import re
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -86,9 +88,8 @@ class Scenario:
         return hashlib.sha256(text.encode()).hexdigest()
 
     def with_stop_time(self, stop_time: float) -> "Scenario":
-        raw = copy.deepcopy(self.raw)
-        raw.setdefault("simulation", {})["stop_time"] = stop_time
-        return parse_scenario(raw, self.source)
+        """This scenario run until ``stop_time`` (s); see :func:`with_overrides`."""
+        return with_overrides(self, {"simulation.stop_time": stop_time})
 
 
 class _Table:
@@ -142,6 +143,100 @@ class _Table:
         if unknown:
             known = ", ".join(sorted(self.used))
             raise self.error(unknown[0], f"unknown key (known keys here: {known})")
+
+
+_SEGMENT = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)((?:\[\d+\])*)")
+
+
+def with_overrides(scenario: Scenario, overrides: Mapping[str, object]) -> Scenario:
+    """The scenario with values replaced at dotted paths, validated again.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Left unchanged: a deep copy of ``scenario.raw`` is edited and re-parsed.
+    overrides : mapping of str to value
+        ``{dotted.path: value}`` in the TOML file's terms, e.g. ``simulation.stop_time``
+        (s), ``controller.parameters.observer``, ``learning.window`` ([t_a, t_b] in s),
+        ``agents[1].eta0`` (indices from 0, as in the validation messages). Missing tables
+        on the way are created; a segment that is not ``name`` or ``name[i]`` (e.g. a
+        parameter ``M[1,2]``) is taken as a literal key. Tuples and arrays become lists.
+
+    Returns
+    -------
+    Scenario
+        Validated by :func:`parse_scenario`; its ``hash`` covers the overrides.
+
+    Raises
+    ------
+    ScenarioError
+        A path that does not lead to a value (naming the path), or a value the scenario
+        validation refuses (naming the field).
+    """
+    label = str(scenario.source) if scenario.source else "<scenario>"
+    if not isinstance(overrides, Mapping):
+        raise ScenarioError(f"{label}: overrides: expected a mapping {{dotted.path: value}}, got {type(overrides).__name__}")
+    raw = copy.deepcopy(scenario.raw)
+    for path, value in overrides.items():
+        _set_path(raw, path, _plain(value), label)
+    return parse_scenario(raw, scenario.source)
+
+
+def _path_steps(path: str, label: str) -> list[str | int]:
+    """``"agents[1].eta0"`` -> ``["agents", 1, "eta0"]``."""
+    if not isinstance(path, str) or not path or any(not part for part in path.split(".")):
+        raise ScenarioError(f"{label}: override {path!r}: expected a dotted path such as simulation.stop_time")
+    steps: list[str | int] = []
+    for part in path.split("."):
+        match = _SEGMENT.fullmatch(part)
+        if match is None:
+            steps.append(part)
+            continue
+        steps.append(match.group(1))
+        steps += [int(i) for i in re.findall(r"\d+", match.group(2))]
+    return steps
+
+
+def _set_path(raw: dict, path: str, value, label: str) -> None:
+    """Set ``value`` at ``path`` in ``raw`` (tables created on the way, list items must exist)."""
+    steps = _path_steps(path, label)
+    node = raw
+    for depth, step in enumerate(steps):
+        where = _path_text(steps[: depth + 1])
+        last = depth == len(steps) - 1
+        if isinstance(step, int):
+            if not isinstance(node, list):
+                raise ScenarioError(f"{label}: override {path!r}: {_path_text(steps[:depth])} is not an array")
+            if step >= len(node):
+                raise ScenarioError(f"{label}: override {path!r}: {where} does not exist (the array has {len(node)} items)")
+        elif not isinstance(node, dict):
+            raise ScenarioError(f"{label}: override {path!r}: {_path_text(steps[:depth])} is a value, not a table")
+        if last:
+            node[step] = value
+        elif isinstance(step, str) and step not in node:
+            node[step] = [] if isinstance(steps[depth + 1], int) else {}
+            node = node[step]
+        else:
+            node = node[step]
+
+
+def _path_text(steps: list[str | int]) -> str:
+    return "".join(f"[{s}]" if isinstance(s, int) else ("." if i else "") + s for i, s in enumerate(steps))
+
+
+def _plain(value):
+    """TOML-like plain data: tuples and arrays as lists, NumPy scalars as Python numbers."""
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, Path):
+        return str(value)
+    return value
 
 
 def load_scenario(path: str | Path) -> Scenario:

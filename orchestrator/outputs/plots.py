@@ -1,9 +1,15 @@
-"""Figures of a run folder (PNG), after the paper's Figures 2-4.
+"""Figures (PNG): of a run folder, after the paper's Figures 2-4, and of the report.
+
+Run folder (:func:`plot_run`):
 
 * ``formation_paths.png``: paths in the x-y plane, the lozenge drawn at a few instants.
 * ``tracking_errors.png``: ``e1 = eta - eta_d - eta*`` per DOF (from the plant's and the
   leader's outputs) inside the funnel ``+-beta``.
 * ``nn_error.png``: NN approximation error ``F - F_hat`` per DOF.
+
+Report (:func:`report_figures`, one function per figure, each returning its path): the
+series come from :mod:`orchestrator.outputs.evidence`, which computes the numbers the
+report states about them.
 """
 
 from __future__ import annotations
@@ -16,8 +22,14 @@ from pathlib import Path
 import numpy as np
 
 from ..master.recorder import read_table
+from .evidence import BAND, Evidence, Runs, columns, estimation_errors, tracking_error
 
 DOF_LABELS = ["x (m)", "y (m)", "z (m)", "phi (rad)", "theta (rad)", "psi (rad)"]
+#: Instants at which Figure 2 draws the formation's shape.
+SHAPE_INSTANTS = 6
+#: The report's figure files, in the report's order.
+REPORT_FIGURES = ("fig2_formation.png", "fig3_tracking.png", "fig4_nn_error_paper.png", "fig4_nn_error_learning.png",
+                  "fig5_state_observer.png", "fig6_disturbance_observer.png", "fig7_ftppc_vs_ppc.png")
 
 
 def _pyplot():
@@ -52,11 +64,6 @@ def plot_run(run_dir: str | Path) -> list[Path]:
     return written
 
 
-def tracking_error(table, agent: str, offset: np.ndarray) -> np.ndarray:
-    """``eta - eta_d - eta*`` from the plant's and leader's columns, shape ``(n, 6)``."""
-    return np.column_stack([table[f"{agent}_plant.eta[{j + 1}]"] - table[f"leader.eta_d[{j + 1}]"] - offset[j] for j in range(6)])
-
-
 def formation_paths(plt, table, agents, path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(7, 7))
     t = table["time"]
@@ -64,7 +71,7 @@ def formation_paths(plt, table, agents, path: Path) -> Path:
     for a in agents:
         ax.plot(table[f"{a}_plant.eta[1]"], table[f"{a}_plant.eta[2]"], lw=1.0, label=a)
     xy = np.array([[table[f"{a}_plant.eta[1]"], table[f"{a}_plant.eta[2]"]] for a in agents])  # (n, 2, rows)
-    for instant in np.linspace(t[0], t[-1], 6):
+    for instant in np.linspace(t[0], t[-1], SHAPE_INSTANTS):
         k = int(np.argmin(np.abs(t - instant)))
         pts = xy[:, :, k]
         order = np.argsort(np.arctan2(pts[:, 1] - pts[:, 1].mean(), pts[:, 0] - pts[:, 0].mean()))
@@ -132,3 +139,105 @@ def nn_error(plt, table, agents, summary, path: Path) -> Path:
         _phase_lines(ax, summary)
         ax.grid(alpha=0.3)
     return finish(fig, axes, "NN approximation error F - W' S(x) (paper Fig. 4)", path)
+
+
+# -- the report's figures ----------------------------------------------------------------
+
+
+def report_figures(runs: Runs, evidence: Evidence, out: Path) -> list[Path]:
+    """Draw every figure of the report into ``out`` (names :data:`REPORT_FIGURES`); ``evidence`` labels them."""
+    cfg, paper = runs.cfg, runs.results["paper"]
+    agents = list(paper.summary["agents"])
+    offsets = {a: np.array(v["offset"]) for a, v in paper.summary["agents"].items()}
+    agent = agents[0]
+    plt = _pyplot()
+    written = [formation_paths(plt, paper.table(), agents, out / REPORT_FIGURES[0]),
+               fig3_tracking(paper.table(), offsets, cfg.window, out / REPORT_FIGURES[1]),
+               fig4_nn_error(paper.table(), agents[:2], cfg.window[1], evidence.learning.labels["paper"], out / REPORT_FIGURES[2]),
+               fig4_nn_error(runs.results["learning"].table(), agents[:2], cfg.learning_window[1], evidence.learning.labels["learning"], out / REPORT_FIGURES[3])]
+    estimates = {label: estimation_errors(runs.results[key].table(), agent) for label, key in (("NN-SO + DO", "nnso"), ("ESO", "eso"))}
+    written.append(fig_estimation({k: (v[0], v[1]) for k, v in estimates.items()}, ("m/s", "rad/s"),
+                                  f"x2 estimation error x2_hat - eta_dot, {agent}", out / REPORT_FIGURES[4]))
+    written.append(fig_estimation({k: (v[0], v[2]) for k, v in estimates.items()}, ("m/s2", "rad/s2"),
+                                  f"lumped-disturbance estimation error, {agent}", out / REPORT_FIGURES[5]))
+    errors = {}
+    for label, key in (("FTPPC", "nnso"), ("PPC", "ppc")):
+        table = runs.results[key].table()
+        errors[label] = (table["time"], tracking_error(table, agent, offsets[agent]))
+    written.append(fig7_ftppc_vs_ppc(errors, f"FTPPC versus exponential PPC, {agent}", out / REPORT_FIGURES[6]))
+    plt.close("all")
+    return written
+
+
+def fig3_tracking(table, offsets: dict, window: tuple[float, float], path: Path) -> Path:
+    """Figure 3: every AUH's ``e1`` per DOF inside the first AUH's funnel ``+-beta`` (m, rad).
+
+    Dotted: ``t_a`` (the learning window opens); dash-dot: ``t_b`` (experience after).
+    """
+    fig, axes, panels = dof_axes(_pyplot())
+    t = table["time"]
+    errors = {a: tracking_error(table, a, offset) for a, offset in offsets.items()}
+    beta = columns(table, f"{next(iter(offsets))}_controller", "beta")
+    for j, ax in panels:
+        for a, e in errors.items():
+            ax.plot(t, e[:, j], lw=0.9, label=a)
+        ax.plot(t, beta[:, j], "k-", lw=0.7, label="+-beta (FTPF)")
+        ax.plot(t, -beta[:, j], "k-", lw=0.7)
+        ax.set_yscale("symlog", linthresh=1e-3)
+        ax.axvline(window[0], color="0.5", ls=":", lw=0.8)
+        ax.axvline(window[1], color="0.5", ls="-.", lw=0.8)
+        ax.set_ylabel(f"e1 {DOF_LABELS[j]}")
+        ax.grid(alpha=0.3)
+    return finish(fig, axes, "Tracking errors in the FTPF: adaptive until t_b (dash-dot), experience after", path)
+
+
+def fig4_nn_error(table, agents: list[str], t_b: float, law: str, path: Path) -> Path:
+    """Figure 4: ``F - F_hat`` of two AUHs, translational (m/s2) and rotational (rad/s2) rows."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(2, len(agents), figsize=(11, 7), sharex=True, squeeze=False)
+    t = table["time"]
+    for col, a in enumerate(agents):
+        error = columns(table, f"{a}_plant", "F") - columns(table, f"{a}_controller", "F_hat")
+        for row, dofs in enumerate((range(3), range(3, 6))):
+            ax = axes[row, col]
+            for j in dofs:
+                ax.plot(t, error[:, j], lw=0.8, label=DOF_LABELS[j].split()[0])
+            ax.axvline(t_b, color="0.5", ls="-.", lw=0.8)
+            ax.set_title(f"{a}, {'translational (m/s2)' if row == 0 else 'rotational (rad/s2)'}", fontsize=9)
+            ax.legend(fontsize=7)
+            ax.grid(alpha=0.3)
+    fig.suptitle(f"F - F_hat, {law}; dash-dot: t_b, experience after")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def fig_estimation(series: dict[str, tuple[np.ndarray, np.ndarray]], units: tuple[str, str], title: str,
+                   path: Path) -> Path:
+    """Figures 5 and 6: an estimation error per DOF, one line per scheme (``units``: translation, rotation)."""
+    fig, axes, panels = dof_axes(_pyplot(), height=8.0)
+    for j, ax in panels:
+        for label, (t, error) in series.items():
+            ax.plot(t, error[:, j], lw=0.8, label=label)
+        ax.set_ylabel(f"{DOF_LABELS[j].split()[0]} ({units[j >= 3]})")
+        ax.set_yscale("symlog", linthresh=1e-3)
+        ax.grid(alpha=0.3)
+    return finish(fig, axes, title, path)
+
+
+def fig7_ftppc_vs_ppc(errors: dict[str, tuple[np.ndarray, np.ndarray]], title: str, path: Path) -> Path:
+    """Figure 7: largest ``|e1|`` over the translational (m) and rotational (rad) DOFs per scheme."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
+    for label, (t, e) in errors.items():
+        for row, dofs in enumerate((range(3), range(3, 6))):
+            axes[row].plot(t, np.abs(e[:, list(dofs)]).max(axis=1), lw=0.9, label=label)
+    for row, ax in enumerate(axes):
+        ax.axhline(BAND, color="k", ls=":", lw=0.8)
+        ax.set_yscale("log")
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel(f"max |e1|, {'translational (m)' if row == 0 else 'rotational (rad)'}")
+        ax.legend()
+        ax.grid(alpha=0.3)
+    fig.suptitle(title)
+    fig.tight_layout()
+    return _save(fig, path)

@@ -238,3 +238,45 @@ def test_rendered_markdown_has_every_section_and_no_nan(text):
 
 def test_a_quick_report_says_so():
     assert "**QUICK configuration**" in render(_evidence(quick=True), "")
+
+
+class _Result:
+    """What the evidence reads of a run: its table and summary."""
+
+    def __init__(self, table, summary):
+        self._table, self.summary = table, summary
+
+    def table(self):
+        return self._table
+
+
+def test_tracking_evidence_splits_the_phases_at_t_f_and_t_b():
+    t = np.array([10.0, 21.0, 50.0, 90.0])
+    eta = {10.0: 3.0, 21.0: 0.02, 50.0: -0.05, 90.0: 0.01}  # x error of agent a; leader at 0, offset 1
+    table = {"time": t}
+    for j in range(6):
+        table[f"a_plant.eta[{j + 1}]"] = np.array([eta[v] + 1.0 for v in t]) if j == 0 else np.zeros(4)
+        table[f"leader.eta_d[{j + 1}]"] = np.zeros(4)
+    summary = {"agents": {"a": {"offset": [1.0, 0, 0, 0, 0, 0], "funnel_violations": 2}}}
+    result = ev.tracking_evidence(_Result(table, summary), load_scenario(PAPER), (20.0, 82.83185307179586))
+    assert (result.agents, result.violations) == (1, 2)
+    assert_allclose(result.t_f, 20.0)
+    assert_allclose(result.worst["adaptive"], [0.05, 0, 0, 0, 0, 0])   # 20 < t <= t_b: rows 21 and 50 s
+    assert_allclose(result.worst["experience"], [0.01, 0, 0, 0, 0, 0])  # t > t_b: row 90 s
+
+
+@pytest.mark.parametrize("label, stop, mode, observer, performance", [
+    ("paper", 200.0, "learn_then_experience", "nnso", "ftppc"),
+    ("learning", 200.0, "learn_then_experience", "nnso", "ftppc"),
+    ("nnso", 100.0, "adaptive", "nnso", "ftppc"),
+    ("eso", 100.0, "adaptive", "eso", "ftppc"),
+    ("ppc", 100.0, "adaptive", "nnso", "ppc"),
+])
+def test_the_report_plan_changes_the_shipped_scenarios_as_each_section_needs(label, stop, mode, observer, performance):
+    cfg = ev.Config.full()
+    (name, overrides), = [(n, o) for lab, n, o in ev.plan(cfg) if lab == label]
+    scenario = ev.shipped(name, overrides)
+    window = cfg.learning_window if label == "learning" else cfg.window
+    assert_allclose([scenario.stop_time, scenario.learning_parameters["t_a"], scenario.learning_parameters["t_b"]],
+                    [stop, *window])
+    assert [str(ev.controller_parameter(scenario, k)) for k in ("learning", "observer", "performance")] == [mode, observer, performance]

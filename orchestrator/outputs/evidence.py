@@ -65,7 +65,20 @@ class Config:
 
 
 def nrms(F: np.ndarray, F_hat: np.ndarray) -> np.ndarray:
-    """Normalised RMS error per column, ``RMS(F - F_hat) / RMS(F)`` (1); nan for no rows."""
+    """Normalised RMS error of an approximation per column (the report's Figure 4 table).
+
+    Parameters
+    ----------
+    F, F_hat : ndarray, shape (n, m)
+        The true lumped uncertainty ``F`` and the network's ``F_hat = W' S(x)`` (paper
+        eq. 30), rows in time (m/s2 or rad/s2).
+
+    Returns
+    -------
+    ndarray, shape (m,)
+        ``RMS(F - F_hat) / RMS(F)`` (1): 0 is exact, 1 is as bad as ``F_hat = 0``; nan
+        for no rows.
+    """
     if len(F) == 0:
         return np.full(np.shape(F)[1], np.nan)
     return rms(F - F_hat) / rms(F)
@@ -80,7 +93,23 @@ def rms(values: np.ndarray) -> np.ndarray:
 
 
 def time_to_stay_within(t: np.ndarray, e: np.ndarray, band: float = BAND) -> float:
-    """First time (s) after which ``|e| < band`` for good (nan if never)."""
+    """First recorded time after which ``|e| < band`` for good (Figure 7 table).
+
+    Parameters
+    ----------
+    t : ndarray, shape (n,)
+        Recorded instants (s).
+    e : ndarray, shape (n,)
+        A tracking error ``e1`` of one DOF (m or rad).
+    band : float
+        The band (units of ``e``); ``|e| == band`` counts as outside.
+
+    Returns
+    -------
+    float
+        ``t`` of the sample after the last one outside (``t[0]`` if none is), nan if the
+        last sample is outside.
+    """
     outside = np.flatnonzero(np.abs(e) >= band)
     if outside.size == 0:
         return float(t[0])
@@ -97,12 +126,42 @@ def worst_abs(errors: list[np.ndarray], mask: np.ndarray) -> np.ndarray:
 
 
 def ppc_width(beta_0, beta_inf, rate: float, t: float) -> np.ndarray:
-    """Exponential PPC funnel ``(beta_0 - beta_inf) e^(-rate t) + beta_inf`` at ``t`` (m or rad)."""
+    """Width of the exponential PPC funnel (the paper's baseline, ref. [18]; deviations D18).
+
+    Parameters
+    ----------
+    beta_0, beta_inf : array_like
+        Initial and final widths per DOF (m or rad), the controller's parameters.
+    rate : float
+        Decay rate ``ppc_rate`` (1/s).
+    t : float
+        Time (s).
+
+    Returns
+    -------
+    ndarray
+        ``(beta_0 - beta_inf) e^(-rate t) + beta_inf`` (m or rad).
+    """
     return ExponentialPerformance(np.asarray(beta_0, float), np.asarray(beta_inf, float), rate)(t)[0]
 
 
 def ftpf_width(beta_0, beta_inf, k2: float, t_f: float, t: float) -> np.ndarray:
-    """Finite-time performance function (paper eq. 7) at ``t`` (m or rad)."""
+    """Width of the finite-time performance function (paper eq. 7, closed form).
+
+    Parameters
+    ----------
+    beta_0, beta_inf : array_like
+        Initial and final widths per DOF (m or rad; the paper's rho_0, rho_inf).
+    k2 : float
+        Exponent, 0 < k2 < 1.
+    t_f, t : float
+        Convergence time and time (s).
+
+    Returns
+    -------
+    ndarray
+        ``beta(t)`` (m or rad); ``beta_inf`` from ``t_f`` on.
+    """
     return FiniteTimePerformance(np.asarray(beta_0, float), np.asarray(beta_inf, float), k2, t_f)(t)[0]
 
 
@@ -325,13 +384,10 @@ def _run(scenario: Scenario, out: Path, log) -> Result:
     return result
 
 
-def run_all(cfg: Config, runs_dir: Path, log=print) -> Runs:
-    """Run every scenario the report needs into ``runs_dir``; raises RuntimeError if one fails."""
-    from ..formation.direct import run_direct
-
-    runs = Runs(cfg)
+def plan(cfg: Config) -> list[tuple[str, str, dict]]:
+    """The report's comparison runs: ``(label, shipped scenario, overrides)`` (Table 3 apart)."""
     adaptive = {"learning.mode": "adaptive"}
-    plan = [
+    return [
         ("paper", "paper_lozenge", _stop_window(cfg.stop, cfg.window)),
         ("learning", "learning_lozenge", _stop_window(cfg.learning_stop, cfg.learning_window)),
         ("nnso", "paper_lozenge", {**_stop_window(cfg.comparison_stop, cfg.window), **adaptive}),
@@ -340,7 +396,14 @@ def run_all(cfg: Config, runs_dir: Path, log=print) -> Runs:
         ("ppc", "paper_lozenge", {**_stop_window(cfg.comparison_stop, cfg.window), **adaptive,
                                   "controller.parameters.performance": "ppc"}),
     ]
-    for label, name, overrides in plan:
+
+
+def run_all(cfg: Config, runs_dir: Path, log=print) -> Runs:
+    """Run every scenario the report needs into ``runs_dir``; raises RuntimeError if one fails."""
+    from ..formation.direct import run_direct
+
+    runs = Runs(cfg)
+    for label, name, overrides in plan(cfg):
         log(f"report: {label} run")
         scenario = runs.scenarios[label] = shipped(name, overrides)
         runs.results[label] = runs.record(label, _run(scenario, runs_dir / label, log))
@@ -366,7 +429,8 @@ def _agents(result: Result) -> list[str]:
     return list(result.summary["agents"])
 
 
-def _offsets(result: Result) -> dict[str, np.ndarray]:
+def agent_offsets(result: Result) -> dict[str, np.ndarray]:
+    """Formation offset ``eta_i*`` of each AUH of a run (m, rad), from its summary."""
     return {a: np.array(v["offset"]) for a, v in result.summary["agents"].items()}
 
 
@@ -376,7 +440,7 @@ def _t_f(scenario: Scenario) -> float:
 
 def tracking_evidence(result: Result, scenario: Scenario, window: tuple[float, float]) -> Tracking:
     """Figure 3 from the paper run: worst ``|e1|`` in the adaptive and experience phases."""
-    table, offsets = result.table(), _offsets(result)
+    table, offsets = result.table(), agent_offsets(result)
     t, t_f = table["time"], _t_f(scenario)
     errors = [tracking_error(table, a, offsets[a]) for a in offsets]
     phases = {"adaptive": (t > t_f) & (t <= window[1]), "experience": t > window[1]}
@@ -444,7 +508,7 @@ def performance_evidence(runs: Runs) -> Performance:
     for label, key in (("FTPPC", "nnso"), ("PPC", "ppc")):
         result = runs.results[key]
         table = result.table()
-        e = tracking_error(table, agent, _offsets(result)[agent])
+        e = tracking_error(table, agent, agent_offsets(result)[agent])
         entry[label] = [time_to_stay_within(table["time"], e[:, j], BAND) for j in range(DOF)]
         fine[label] = [time_to_stay_within(table["time"], e[:, j], BAND / 10) for j in range(DOF)]
         after_tf[label] = np.array(result.summary["agents"][agent]["max_abs_error_after_tf"])

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from ..master.recorder import read_table
-from .evidence import BAND, Evidence, Runs, columns, estimation_errors, tracking_error
+from .evidence import BAND, Evidence, Runs, agent_offsets, columns, estimation_errors, tracking_error
 
 DOF_LABELS = ["x (m)", "y (m)", "z (m)", "phi (rad)", "theta (rad)", "psi (rad)"]
 #: Instants at which Figure 2 draws the formation's shape.
@@ -148,11 +148,11 @@ def report_figures(runs: Runs, evidence: Evidence, out: Path) -> list[Path]:
     """Draw every figure of the report into ``out`` (names :data:`REPORT_FIGURES`); ``evidence`` labels them."""
     cfg, paper = runs.cfg, runs.results["paper"]
     agents = list(paper.summary["agents"])
-    offsets = {a: np.array(v["offset"]) for a, v in paper.summary["agents"].items()}
+    offset = agent_offsets(paper)
     agent = agents[0]
     plt = _pyplot()
     written = [formation_paths(plt, paper.table(), agents, out / REPORT_FIGURES[0]),
-               fig3_tracking(paper.table(), offsets, cfg.window, out / REPORT_FIGURES[1]),
+               fig3_tracking(paper.table(), offset, cfg.window, out / REPORT_FIGURES[1]),
                fig4_nn_error(paper.table(), agents[:2], cfg.window[1], evidence.learning.labels["paper"], out / REPORT_FIGURES[2]),
                fig4_nn_error(runs.results["learning"].table(), agents[:2], cfg.learning_window[1], evidence.learning.labels["learning"], out / REPORT_FIGURES[3])]
     estimates = {label: estimation_errors(runs.results[key].table(), agent) for label, key in (("NN-SO + DO", "nnso"), ("ESO", "eso"))}
@@ -163,7 +163,7 @@ def report_figures(runs: Runs, evidence: Evidence, out: Path) -> list[Path]:
     errors = {}
     for label, key in (("FTPPC", "nnso"), ("PPC", "ppc")):
         table = runs.results[key].table()
-        errors[label] = (table["time"], tracking_error(table, agent, offsets[agent]))
+        errors[label] = (table["time"], tracking_error(table, agent, offset[agent]))
     written.append(fig7_ftppc_vs_ppc(errors, f"FTPPC versus exponential PPC, {agent}", out / REPORT_FIGURES[6]))
     plt.close("all")
     return written

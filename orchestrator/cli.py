@@ -347,16 +347,14 @@ def cmd_plot(args) -> int:
 
 
 def cmd_export(args) -> int:
-    from .formation.scenario import load_scenario, parse_scenario
+    from .formation.scenario import load_scenario, with_overrides
     from .outputs.export import export_scenario
 
     out = _export_target(args.out, args.format, args.overwrite)
     scenario = load_scenario(args.scenario)
     if _seconds("--step-size", args.step_size) is not None:
         def with_step(h):
-            raw = dict(scenario.raw)
-            raw["simulation"] = {**raw.get("simulation", {}), "step_size": h, "exchange_period": h}
-            return parse_scenario(raw, scenario.source)
+            return with_overrides(scenario, {"simulation.step_size": h, "simulation.exchange_period": h})
 
         scenario = _override("--step-size", args.step_size, with_step)
     if args.format == "ssp":  # one file, replaced atomically by the export

@@ -181,7 +181,11 @@ def test_step_reports_the_singularity_instead_of_nan():
         (dict(D_lin=[-1.0, 0, 0, 0, 0, 0]), "D_lin[1]"),
         (dict(D_quad=[0, 0, 0, 0, 0, -5.0]), "D_quad[6]"),
         (dict(M_A=[0, -3.0, 0, 0, 0, 0]), "M_A[2]"),
-        (dict(Ix=-40.0), "not positive definite"),
+        (dict(Ix=-40.0), "Ix: moment of inertia -40.0 kg m\\^2 must be positive"),  # the rigid body alone (D29)
+        # M = M_RB + M_A stays positive definite here, the rigid body does not exist (issue 9)
+        (dict(Ix=-10.0, M_A=vehicle().M_A + [0, 0, 0, 100.0, 0, 0]), "Ix: moment of inertia -10.0"),
+        (dict(Iz=1000.0), "triangle inequality"),
+        (dict(Ixy=100.0), "Ixy, Ixz, Iyz: the rigid-body inertia tensor I_g is not positive definite"),
         (dict(W=math.nan), "W:"),
     ],
 )

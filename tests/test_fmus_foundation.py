@@ -59,7 +59,7 @@ def test_two_plant_instances_do_not_share_state(instance):
     [
         ("D_lin[2]", -5.0, "D_lin[2]"),
         ("D_quad[4]", -1.0, "D_quad[4]"),
-        ("Iy", -60.0, "not positive definite"),
+        ("Iy", -60.0, "Iy: moment of inertia -60.0 kg m^2 must be positive"),  # the rigid body alone (D29)
         ("m", 0.0, "m: mass"),
         ("substeps", 0, "substeps"),
     ],

@@ -159,8 +159,13 @@ def main(argv=None) -> int:
         return _internal_error(err, args.command)
 
 
+def _one_line(err) -> str:
+    """A message on one line (FMU messages may carry line breaks)."""
+    return " ".join(line.strip() for line in str(err).splitlines() if line.strip())
+
+
 def _bad_input(err) -> int:
-    print(f"auh-formation: error: {err}", file=sys.stderr)
+    print(f"auh-formation: error: {_one_line(err)}", file=sys.stderr)
     return EXIT_BAD_INPUT
 
 
@@ -177,7 +182,8 @@ def _internal_error(err: Exception, command: str) -> int:
         except OSError:
             log = None
     where = f"the traceback is in {log}" if log else "no log file could be written"
-    print(f"auh-formation: internal error ({type(err).__name__}: {err}); {where}; please report it", file=sys.stderr)
+    print(f"auh-formation: internal error ({type(err).__name__}: {_one_line(err)}); {where}; please report it",
+          file=sys.stderr)
     return EXIT_FAILED
 
 

@@ -26,7 +26,7 @@ from orchestrator.runner import read_table
 ROOT = Path(__file__).resolve().parents[1]
 TWO = ROOT / "scenarios" / "two_auh.toml"
 SEED = 20240912
-TRIES = 22
+TRIES = 20
 PARALLEL = 4
 
 

@@ -64,7 +64,7 @@ def check_target(target: str | Path, overwrite: bool = False, flag: str = "--out
     """
     target = check_folder(target, flag)
     if target.is_dir() and any(target.iterdir()) and not overwrite:
-        raise RunFolderError(f"{flag}: {target} already holds files (an earlier run?); give a new folder, or add "
+        raise RunFolderError(f"{flag}: {target} already holds files; give a new folder, or add "
                              "--overwrite to replace it when the new run has finished")
     return target
 

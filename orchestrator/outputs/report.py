@@ -155,9 +155,9 @@ def _figure7(ev: Evidence) -> list[str]:
     lo, hi = pf.tighter
     return md + ["", f"Both enter {pf.band:g} within {_num(slowest, '.1f')} s: with errors far inside the funnel the"
                  " transformation behaves like a linear feedback whose position stiffness is about 1/beta^2, so the"
-                 " difference shows later: the FTPF reaches beta_inf at t_f, where the largest |e1| after t_f with the"
-                 f" exponential PPC is {_num(lo, '.1f')} to {_num(hi, '.1f')} times the FTPPC's (per DOF); the PPC funnel"
-                 f" is still at beta_inf + {pf.ppc_amplitude:.2f} e^(-{pf.ppc_rate:g} t) ({pf.ppc_at_tf:.2f} at"
+                 " difference shows later: the FTPF reaches beta_inf at t_f, and after t_f the largest |e1| with the"
+                 f" exponential PPC is {_num(lo, '.1f')} to {_num(hi, '.1f')} times the FTPPC's (per DOF), the PPC funnel"
+                 f" being still at beta_inf + {pf.ppc_amplitude:.2f} e^(-{pf.ppc_rate:g} t) ({pf.ppc_at_tf:.2f} at"
                  f" {pf.t_f:g} s, where the FTPF is at {pf.ftpf_at_tf:.2f}).", ""]
 
 

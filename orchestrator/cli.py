@@ -78,6 +78,9 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, default=None, help="output folder (default: runs/<name>-<timestamp>)")
     p.add_argument("--stop-time", type=float, default=None, metavar="T", help="stop at T s instead of the scenario's stop_time")
     p.add_argument("--no-plots", action="store_true", help="do not draw the figures")
+    p.add_argument("--workers", type=int, default=None, metavar="K",
+                   help="step the agents in K worker processes (1 .. the number of agents; overrides "
+                        "simulation.workers; the results are the same)")
     p.add_argument("--step-size", type=float, default=None, metavar="H",
                    help="OSP systems only: the macro step (default: the file's BaseStepSize)")
     p.add_argument("--algorithm", choices=("jacobi", "gauss-seidel"), default=None,
@@ -183,6 +186,11 @@ def cmd_run(args) -> int:
             if not args.stop_time > scenario.start_time:
                 raise ScenarioError(f"--stop-time: {args.stop_time} must exceed start_time = {scenario.start_time}")
             scenario = scenario.with_stop_time(args.stop_time)
+        if args.workers is not None:
+            if not 1 <= args.workers <= len(scenario.agents):
+                raise InputError(f"--workers: {args.workers} must be from 1 to the number of agents "
+                                 f"({len(scenario.agents)})")
+            scenario = scenario.with_workers(args.workers)
         print(f"{scenario.name}: {len(scenario.agents)} AUHs, {scenario.stop_time - scenario.start_time:g} s at "
               f"{scenario.step_size:g} s ({scenario.algorithm})", file=sys.stderr)
         result = run_scenario(scenario, args.out, progress=Progress(scenario.start_time, scenario.stop_time),
@@ -205,6 +213,8 @@ def _run_system(args) -> int:
     from .master.osp import OspError
     from .runner import run_system
 
+    if args.workers is not None:
+        return _bad_input("--workers: applies to scenarios (TOML); an OSP system runs in one process")
     try:
         result = run_system(args.scenario, args.out, args.stop_time, args.step_size, args.algorithm or "jacobi",
                             log=lambda text: print(text, file=sys.stderr))

@@ -100,6 +100,17 @@ class FmuLog:
         return atomic_write_text(path, "\n".join(self.lines) + ("\n" if self.lines else ""))
 
 
+def execution_of(form: Formation, log=None):
+    """The execution of a formation: one process, or :class:`ParallelExecution` over
+    ``scenario.workers`` processes (the same numbers)."""
+    workers = form.scenario.workers
+    if workers > 1:
+        from .master.parallel import ParallelExecution
+
+        return ParallelExecution(form.structure, form.algorithm(), form.partition(workers), form.fmu_descriptions, log)
+    return Execution(form.structure, form.algorithm(), form.fmu_descriptions, log)
+
+
 def _execute(execution: Execution, run_dir: Path, steps: int, every: int, columns, check, observers, progress, stop):
     """Initialize (failures are bad input), record, run; returns ``(outcome, results path)``."""
     recorder = outcome = None
@@ -137,7 +148,7 @@ def run_scenario(scenario: Scenario | str | Path, out_dir: str | Path | None = N
     fmu_log = FmuLog(log)
     monitors, figures = [], {"switch_time": None, "funnel_violations": None}
     try:
-        with Execution(form.structure, form.algorithm(), form.fmu_descriptions, fmu_log) as execution:
+        with execution_of(form, fmu_log) as execution:
             def observers(ex):
                 monitors.append(form.monitor(ex))
                 return monitors

@@ -66,6 +66,7 @@ class Scenario:
     adjacency: np.ndarray
     directed: bool
     raw: dict
+    workers: int = 1  # processes stepping the agents (orchestrator.master.parallel); never changes the numbers
 
     @property
     def steps(self) -> int:
@@ -82,12 +83,20 @@ class Scenario:
     @property
     def hash(self) -> str:
         """SHA-256 of the scenario's canonical content (after overrides)."""
-        text = json.dumps(self.raw, sort_keys=True, default=str)
+        raw = copy.deepcopy(self.raw)
+        raw.get("simulation", {}).pop("workers", None)  # how it runs, not what: the same numbers
+        text = json.dumps(raw, sort_keys=True, default=str)
         return hashlib.sha256(text.encode()).hexdigest()
 
     def with_stop_time(self, stop_time: float) -> "Scenario":
+        return self._with_simulation("stop_time", stop_time)
+
+    def with_workers(self, workers: int) -> "Scenario":
+        return self._with_simulation("workers", workers)
+
+    def _with_simulation(self, key: str, value) -> "Scenario":
         raw = copy.deepcopy(self.raw)
-        raw.setdefault("simulation", {})["stop_time"] = stop_time
+        raw.setdefault("simulation", {})[key] = value
         return parse_scenario(raw, self.source)
 
 
@@ -185,6 +194,7 @@ def parse_scenario(raw: dict, source: Path | None = None) -> Scenario:
     algorithm = sim.get("algorithm", str, "jacobi")
     if algorithm not in ALGORITHMS:
         raise sim.error("algorithm", f"{algorithm!r} is not one of {', '.join(ALGORITHMS)}")
+    workers = sim.get("workers", float, 1.0)
     sim.finish()
 
     fmus_table = top.table("fmus")
@@ -256,6 +266,9 @@ def parse_scenario(raw: dict, source: Path | None = None) -> Scenario:
         if abs(agents[-1].eta0[4]) >= math.pi / 2:
             raise a.error("eta0", "the initial pitch eta0[5] must be within (-pi/2, pi/2)")
     names = [a.name for a in agents]
+    if workers != int(workers) or not 1 <= workers <= len(agents):
+        raise sim.error("workers", f"must be a whole number from 1 to the number of agents ({len(agents)}), "
+                                   f"got {workers:g}")
     if {**controller, **learned}.get("learning") == "experience" or any(
         a.controller_parameters.get("learning") == "experience" for a in agents
     ):
@@ -309,6 +322,7 @@ def parse_scenario(raw: dict, source: Path | None = None) -> Scenario:
         adjacency=A,
         directed=kind == "directed",
         raw=raw,
+        workers=int(workers),
     )
 
 

@@ -108,14 +108,30 @@ class Formation:
         s = self.scenario
         return FixedStepAlgorithm(s.step_size, s.algorithm, s.start_time, [x.name for x in self.structure.simulators])
 
+    def partition(self, workers: int) -> list[list[str]]:
+        """The simulators of each of ``workers`` processes: the agents in contiguous blocks (sizes
+        differ by at most one, the larger first), each agent's controller and plant together; the
+        leader stays in the master. Contiguous blocks keep the Gauss-Seidel order within a worker and
+        make every connection between processes one from the leader, which steps last (docs/deviations.md, D27)."""
+        n = len(self.agents)
+        if not 1 <= workers <= n:
+            raise ScenarioError(f"simulation.workers: must be from 1 to the number of agents ({n}), got {workers}")
+        size, extra = divmod(n, workers)
+        blocks, start = [], 0
+        for w in range(workers):
+            stop = start + size + (1 if w < extra else 0)
+            blocks.append([name for a in self.agents[start:stop] for name in (a.controller, a.plant)])
+            start = stop
+        return blocks
+
     def recorded(self, execution) -> list[tuple[str, list[str]]]:
         """The recorder's columns: :data:`RECORDED` per role, leader first, then each agent's plant and controller."""
         columns = []
         for name in ["leader"] + [n for a in self.agents for n in (a.plant, a.controller)]:
-            slave = execution.slaves[name]
+            variables = execution.variables(name)
             names = []
             for base in RECORDED[self.roles[name]]:
-                names += [n for n in (vector(base) if f"{base}[1]" in slave.variables else [base]) if n in slave.variables]
+                names += [n for n in (vector(base) if f"{base}[1]" in variables else [base]) if n in variables]
             columns.append((name, names))
         return columns
 

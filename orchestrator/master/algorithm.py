@@ -87,48 +87,85 @@ class FixedStepAlgorithm:
             raise StructureError(f"algorithm order {order} must name every simulator once: {sorted(slaves)}")
         self.order = order
         self.slaves = slaves
-        self.incoming = {name: [] for name in slaves}
-        for c in structure.connections:
-            self.incoming[c.target].append(_Transfer(slaves[c.source].block(c.source_variables),
-                                                     slaves[c.target].block(c.target_variables)))
-        self.functions = []
-        for f in structure.functions:
-            inputs = [_FunctionInput(slaves[c.source].block(c.source_variables),
-                                     f.port(c.port)[c.offset:c.offset + len(c.source_variables)], c.port,
-                                     slaves[c.source].integer_reader(c.revision) if c.revision else None)
-                      for c in structure.function_inputs if c.function == f.name]
-            outputs = [(c.port, f.port(c.port)[c.offset:c.offset + len(c.target_variables)],
-                        slaves[c.target].block(c.target_variables))
-                       for c in structure.function_outputs if c.function == f.name]
-            gated = all(i.revision is not None for i in inputs)
-            self.functions.append((f, inputs, outputs, gated))
+        def block(name, variables):
+            return slaves[name].block(list(variables))
+
+        self.incoming = resolve_connections(structure, block, slaves)
+        self.functions = resolve_functions(structure, block, lambda name, variable: slaves[name].integer_reader(variable))
 
     def initialize(self, t0: float) -> None:
         """Propagate the connections once, in stepping order (all simulators in Initialization Mode)."""
-        for name in self.order:
-            for transfer in self.incoming[name]:
-                transfer(t0)
+        propagate(self.order, self.incoming, t0)
 
     def step(self, k: int) -> None:
         """Macro step ``k``: from ``t_k = start + k h`` to ``t_{k+1}``."""
         t = self.start + k * self.h
-        for f, inputs, outputs, gated in self.functions:
-            if k % f.period:
-                continue
-            changed = {i.port for i in inputs if i(t)}
-            written = f.calculate(t, changed if gated else None)
-            for port, values, target in outputs:
-                if written is None or port in written:
-                    target.set(t, values)
-        slaves, incoming, h = self.slaves, self.incoming, self.h
-        if self.method == "gauss-seidel":
-            for name in self.order:
-                for transfer in incoming[name]:
-                    transfer(t)
-                slaves[name].do_step(t, h)
-        else:
-            for name in self.order:
-                for transfer in incoming[name]:
-                    transfer(t)
-            for name in self.order:
-                slaves[name].do_step(t, h)
+        calculate_functions(self.functions, k, t)
+        step_simulators(self.method, self.order, self.incoming, self.slaves, t, self.h)
+
+
+def resolve_connections(structure: SystemStructure, block, targets) -> dict[str, list[_Transfer]]:
+    """The transfers into each simulator of ``targets``, in the structure's order of connections
+    (``block`` as in :func:`resolve_functions`)."""
+    incoming = {name: [] for name in targets}
+    for c in structure.connections:
+        if c.target in incoming:
+            incoming[c.target].append(_Transfer(block(c.source, c.source_variables), block(c.target, c.target_variables)))
+    return incoming
+
+
+def propagate(order: list[str], incoming: dict, t: float) -> None:
+    """Every transfer once, in stepping order (Initialization Mode)."""
+    for name in order:
+        for transfer in incoming[name]:
+            transfer(t)
+
+
+def resolve_functions(structure: SystemStructure, block, integer) -> list[tuple]:
+    """``(function, inputs, outputs, gated)`` per function of the structure.
+
+    ``block(simulator, variables)`` gives the object a connection reads or writes
+    (``get(t)``/``set(t, values)``), ``integer(simulator, variable)`` a revision reader
+    ``read(t)``; in one process they are the slaves' own, in
+    :mod:`orchestrator.master.parallel` shared-memory views of other processes' slaves.
+    """
+    functions = []
+    for f in structure.functions:
+        inputs = [_FunctionInput(block(c.source, c.source_variables),
+                                 f.port(c.port)[c.offset:c.offset + len(c.source_variables)], c.port,
+                                 integer(c.source, c.revision) if c.revision else None)
+                  for c in structure.function_inputs if c.function == f.name]
+        outputs = [(c.port, f.port(c.port)[c.offset:c.offset + len(c.target_variables)],
+                    block(c.target, c.target_variables))
+                   for c in structure.function_outputs if c.function == f.name]
+        gated = all(i.revision is not None for i in inputs)
+        functions.append((f, inputs, outputs, gated))
+    return functions
+
+
+def calculate_functions(functions: list[tuple], k: int, t: float) -> None:
+    """Step 1 of macro step ``k`` at ``t = t_k`` (see the module docstring)."""
+    for f, inputs, outputs, gated in functions:
+        if k % f.period:
+            continue
+        changed = {i.port for i in inputs if i(t)}
+        written = f.calculate(t, changed if gated else None)
+        for port, values, target in outputs:
+            if written is None or port in written:
+                target.set(t, values)
+
+
+def step_simulators(method: str, order: list[str], incoming: dict, slaves: dict, t: float, h: float) -> None:
+    """Step 2 of a macro step from ``t`` (s) by ``h`` (s): the simulators of ``order``, each after its
+    ``incoming`` transfers (Gauss-Seidel), or all transfers first (Jacobi)."""
+    if method == "gauss-seidel":
+        for name in order:
+            for transfer in incoming[name]:
+                transfer(t)
+            slaves[name].do_step(t, h)
+    else:
+        for name in order:
+            for transfer in incoming[name]:
+                transfer(t)
+        for name in order:
+            slaves[name].do_step(t, h)

@@ -53,7 +53,85 @@ def read_descriptions(paths) -> dict[Path, object]:
     return out
 
 
-class Execution:
+def resolve_descriptions(structure: SystemStructure, descriptions=None) -> dict[Path, object]:
+    """ModelDescription per FMU of the structure: the given ones, the others read from the files."""
+    fmus = {Path(s.fmu) for s in structure.simulators}
+    given = {Path(k): v for k, v in (descriptions or {}).items()}
+    return {**read_descriptions(fmus - set(given)), **given}
+
+
+class ExecutionBase:
+    """The life cycle both executions share: ``open()`` on entering the ``with`` block (closing
+    again if it fails), ``close()`` on leaving it, and the observers."""
+
+    def __enter__(self):
+        try:
+            self.open()
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    @property
+    def start_time(self) -> float:
+        return self.algorithm.start
+
+    def add_observer(self, observer) -> None:
+        """``observer.observe(k, t)`` is called after every completed step (and at k = 0)."""
+        self.observers.append(observer)
+
+    def run(self, steps: int, progress=None, stop: Callable[[], bool] | None = None) -> Outcome:
+        """Run ``steps`` macro steps; never raises for FMU failures, Ctrl-C or ``stop()``.
+
+        ``stop`` is asked between steps (e.g. a SIGINT flag); when it answers True the run
+        ends at the last completed step, marked interrupted. A SimulationError with a true
+        ``after_step`` attribute failed after its step had completed.
+        """
+        algorithm, observers = self.algorithm, self.observers
+        wall0 = wallclock.perf_counter()
+        done, stepping = 0, False
+        try:
+            self._start_run()
+            for obs in observers:
+                obs.observe(0, algorithm.start)
+            for k in range(steps):
+                if stop is not None and stop():
+                    raise KeyboardInterrupt
+                stepping = True
+                self._step(k)
+                stepping = False
+                done = k + 1
+                t_next = algorithm.time(done)
+                for obs in observers:
+                    obs.observe(done, t_next)
+                if progress is not None:
+                    progress(done, t_next)
+            wall = wallclock.perf_counter() - wall0
+            self._end_run(True)
+            return Outcome(True, steps, algorithm.time(steps), wall)
+        except (SimulationError, KeyboardInterrupt) as err:
+            if getattr(err, "after_step", False):
+                done, stepping = done + 1, False
+            self._end_run(not stepping)
+            t_done = algorithm.time(done)
+            interrupted = isinstance(err, KeyboardInterrupt)
+            message = f"interrupted (Ctrl-C) at t = {t_done:.6g} s" if interrupted else str(err)
+            return Outcome(False, done, t_done, wallclock.perf_counter() - wall0, message, interrupted, stepping)
+
+    def _start_run(self) -> None:
+        """Before the first observation (the data paths are complete)."""
+
+    def _step(self, k: int) -> None:
+        raise NotImplementedError
+
+    def _end_run(self, consistent: bool) -> None:
+        """After the last step; ``consistent``: every instance is at the last completed step."""
+
+
+class Execution(ExecutionBase):
     """Runs a :class:`SystemStructure` with an algorithm (see the module docstring).
 
     Parameters
@@ -69,36 +147,23 @@ class Execution:
     def __init__(self, structure: SystemStructure, algorithm: FixedStepAlgorithm, descriptions=None, log=None):
         structure.check()
         self.structure, self.algorithm, self.log = structure, algorithm, log
-        fmus = {Path(s.fmu) for s in structure.simulators}
-        given = {Path(k): v for k, v in (descriptions or {}).items()}
-        self.descriptions = {**read_descriptions(fmus - set(given)), **given}
+        self.descriptions = resolve_descriptions(structure, descriptions)
         self.slaves: dict[str, Slave] = {}
         self.observers: list = []
         self.initialized = False
 
     # -- life cycle ------------------------------------------------------------
-    def __enter__(self) -> "Execution":
-        try:
-            folders = {path: unpack(path) for path in self.descriptions}
-            for s in self.structure.simulators:
-                path = Path(s.fmu)
-                self.slaves[s.name] = Slave(s.name, self.descriptions[path], folders[path], self.log)
-        except BaseException:
-            self.close()
-            raise
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
+    def open(self) -> None:
+        """Load every FMU (``with`` calls it)."""
+        folders = {path: unpack(path) for path in self.descriptions}
+        for s in self.structure.simulators:
+            path = Path(s.fmu)
+            self.slaves[s.name] = Slave(s.name, self.descriptions[path], folders[path], self.log)
 
     def close(self) -> None:
         """Free every instance (never raises)."""
         for slave in self.slaves.values():
             slave.close()
-
-    @property
-    def start_time(self) -> float:
-        return self.algorithm.start
 
     def initialize(self, check: Callable[["Execution"], None] | None = None) -> None:
         """Instantiate, set initial values, initialize (see the module docstring).
@@ -123,13 +188,10 @@ class Execution:
             self.slaves[name].exit_initialization(t0)
         self.initialized = True
 
-    def add_observer(self, observer) -> None:
-        """``observer.observe(k, t)`` is called after every completed step (and at k = 0)."""
-        self.observers.append(observer)
-
     # -- values ----------------------------------------------------------------
-    def block(self, simulator: str, variables) -> "RealBlock":  # noqa: F821
-        """The raw Real block of these variables (shared, cached reads)."""
+    def block(self, simulator: str, variables, every: int = 1) -> "RealBlock":  # noqa: F821
+        """The raw Real block of these variables (shared, cached reads). ``every``: how often the
+        caller reads it, in steps (a hint for :mod:`orchestrator.master.parallel`; unused here)."""
         return self.slaves[simulator].block(list(variables))
 
     def value(self, simulator: str, variable: str):
@@ -139,34 +201,14 @@ class Execution:
     def has(self, simulator: str, variable: str) -> bool:
         return variable in self.slaves[simulator].variables
 
-    # -- running ---------------------------------------------------------------
-    def run(self, steps: int, progress=None, stop: Callable[[], bool] | None = None) -> Outcome:
-        """Run ``steps`` macro steps; never raises for FMU failures, Ctrl-C or ``stop()``.
+    def variables(self, simulator: str) -> dict:
+        """The simulator's FMI variables by name (fmpy ScalarVariable: ``type``, ``causality``)."""
+        return self.slaves[simulator].variables
 
-        ``stop`` is asked between steps (e.g. a SIGINT flag); when it answers True the run
-        ends at the last completed step, marked interrupted.
-        """
-        algorithm, observers = self.algorithm, self.observers
-        wall0 = wallclock.perf_counter()
-        done, stepping = 0, False
-        try:
-            for obs in observers:
-                obs.observe(0, algorithm.start)
-            for k in range(steps):
-                if stop is not None and stop():
-                    raise KeyboardInterrupt
-                stepping = True
-                algorithm.step(k)
-                stepping = False
-                done = k + 1
-                t_next = algorithm.time(done)
-                for obs in observers:
-                    obs.observe(done, t_next)
-                if progress is not None:
-                    progress(done, t_next)
-            return Outcome(True, steps, algorithm.time(steps), wallclock.perf_counter() - wall0)
-        except (SimulationError, KeyboardInterrupt) as err:
-            t_done = algorithm.time(done)
-            interrupted = isinstance(err, KeyboardInterrupt)
-            message = f"interrupted (Ctrl-C) at t = {t_done:.6g} s" if interrupted else str(err)
-            return Outcome(False, done, t_done, wallclock.perf_counter() - wall0, message, interrupted, stepping)
+    def integer(self, simulator: str, variable: str, every: int = 1):
+        """A reader ``read(t) -> int`` of one Integer variable (``every`` as for :meth:`block`)."""
+        return self.slaves[simulator].integer_reader(variable)
+
+    # -- running ---------------------------------------------------------------
+    def _step(self, k: int) -> None:
+        self.algorithm.step(k)

@@ -21,9 +21,9 @@ def all_outputs(execution: Execution, exclude=frozenset()) -> list[tuple[str, li
     """Every Real and Integer output of every simulator, in modelDescription order, but
     the variables in ``exclude`` (``{(simulator, variable)}``)."""
     out = []
-    for name, slave in execution.slaves.items():
-        names = [v.name for v in slave.variables.values() if v.causality == "output" and v.type in ("Real", "Integer")
-                 and (name, v.name) not in exclude]
+    for name in (s.name for s in execution.structure.simulators):
+        names = [v.name for v in execution.variables(name).values() if v.causality == "output"
+                 and v.type in ("Real", "Integer") and (name, v.name) not in exclude]
         if names:
             out.append((name, names))
     return out
@@ -50,16 +50,18 @@ class Recorder:
         self.every = every
         self.real_blocks, self.integers = [], []
         integer_columns = []
+        real_columns = []
         for simulator, names in columns:
-            slave = execution.slaves[simulator]
-            reals = [n for n in names if slave.variables[n].type == "Real"]
+            variables = execution.variables(simulator)
+            reals = [n for n in names if variables[n].type == "Real"]
             for n in names:
-                if slave.variables[n].type == "Integer":
-                    self.integers.append(slave.integer_reader(n))
+                if variables[n].type == "Integer":
+                    self.integers.append(execution.integer(simulator, n, every))
                     integer_columns.append(f"{simulator}.{n}")
             if reals:
-                self.real_blocks.append(slave.block(reals))
-        self.columns = ["time"] + [f"{b.slave.name}.{n}" for b in self.real_blocks for n in b.names] + integer_columns
+                self.real_blocks.append(execution.block(simulator, reals, every))
+                real_columns += [f"{simulator}.{n}" for n in reals]
+        self.columns = ["time"] + real_columns + integer_columns
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.file = open(self.partial, "w", newline="")
         self.file.write(",".join(self.columns) + "\n")

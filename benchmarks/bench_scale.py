@@ -1,0 +1,143 @@
+"""Cost of the co-simulation per AUH and step against the formation size and the worker count.
+
+    python benchmarks/bench_scale.py --agents 4,16,64 --workers 1,2 --stop-time 2 [--repeat 3] [--json]
+
+Each scenario is made in memory from ``scenarios/paper_lozenge.toml``'s settings with ``N``
+AUHs whose slots are evenly spaced on a circle of 5 m radius around the leader (the paper's
+lozenge for N = 4), each starting 1 m from the leader's start towards its slot (initial error
+4 m = 0.8 beta_0, inside the funnel, as the paper scenario), and a ring graph
+(``i -- i+1 mod N``). The time is the stepping loop only (``Outcome.wall_time``: the
+observers and the recorder included, instantiation, initialization and process start-up
+excluded); the median of ``--repeat`` runs. ``--json`` prints
+``{"runs": [{"agents": N, "workers": K, "steps": S, "wall_s": .., "us_per_agent_step": ..}, ...]}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import math
+import os
+import statistics
+import sys
+import tempfile
+import tomllib
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from orchestrator.formation.scenario import Scenario, parse_scenario  # noqa: E402
+from orchestrator.runner import run_scenario  # noqa: E402
+
+PAPER = ROOT / "scenarios" / "paper_lozenge.toml"
+RADIUS = 5.0  # m, the paper's slot distance from the leader
+START_FRACTION = 0.2  # of the way from the leader's start to the slot: |e1(0)| = 0.8 RADIUS < beta_0 = 5
+
+
+def ring_scenario(agents: int, stop_time: float, workers: int = 1, algorithm: str | None = None) -> Scenario:
+    """The paper's settings with ``agents`` AUHs on a circle of slots and a ring graph (see the module docstring)."""
+    raw = copy.deepcopy(tomllib.loads(PAPER.read_text()))
+    start = raw["agents"][0]["eta0"][:2]  # [20, -29]: 1 m from the leader's start [20, -30] towards (0, 5)
+    leader_start = [start[0], start[1] - START_FRACTION * RADIUS]
+    raw["agents"] = []
+    for i in range(agents):
+        angle = math.pi / 2 - 2 * math.pi * i / agents  # auh1 at (0, 5), then clockwise as the paper's lozenge
+        offset = [RADIUS * math.cos(angle), RADIUS * math.sin(angle)]
+        eta0 = [leader_start[j] + START_FRACTION * offset[j] for j in range(2)]
+        raw["agents"].append({"name": f"auh{i + 1}", "offset": offset + [0.0] * 4, "eta0": eta0 + [0.0] * 4})
+    names = [a["name"] for a in raw["agents"]]
+    raw["graph"] = {"kind": "undirected", "edges": [[names[i], names[(i + 1) % agents]] for i in range(agents)]
+                    if agents > 2 else [names[:2]] if agents == 2 else []}
+    raw["simulation"].update(stop_time=stop_time, workers=workers)
+    if algorithm is not None:
+        raw["simulation"]["algorithm"] = algorithm
+    raw["scenario"]["name"] = f"ring_{agents}"
+    return parse_scenario(raw, PAPER)
+
+
+def measure(agents: int, workers: int, stop_time: float, repeat: int) -> dict:
+    """Median stepping-loop wall time of ``repeat`` runs."""
+    walls, steps = [], 0
+    for _ in range(repeat):
+        with tempfile.TemporaryDirectory(prefix="auh_bench_scale_") as out:
+            result = run_scenario(ring_scenario(agents, stop_time, workers), out)
+        if not result.complete:
+            raise SystemExit(f"bench_scale: N = {agents}, K = {workers} failed: {result.outcome.error}")
+        walls.append(result.outcome.wall_time)
+        steps = result.outcome.steps
+    wall = statistics.median(walls)
+    return {"agents": agents, "workers": workers, "steps": steps, "wall_s": wall,
+            "us_per_agent_step": 1e6 * wall / (steps * agents), "wall_s_all": walls}
+
+
+def _counts(text: str, flag: str) -> list[int]:
+    try:
+        values = [int(v) for v in text.split(",")]
+    except ValueError:
+        raise SystemExit(f"bench_scale: {flag}: expected whole numbers separated by commas, got {text!r}") from None
+    if not values or min(values) < 1:
+        raise SystemExit(f"bench_scale: {flag}: every count must be >= 1, got {text!r}")
+    return values
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--agents", default="4,16,64", help="formation sizes N, comma-separated (default 4,16,64)")
+    parser.add_argument("--workers", default=f"1,{os.cpu_count() or 1}",
+                        help="worker counts K, comma-separated (default 1 and the core count)")
+    parser.add_argument("--stop-time", type=float, default=2.0, metavar="T", help="simulated s per run (default 2)")
+    parser.add_argument("--repeat", type=int, default=3, help="runs per (N, K); the median is reported (default 3)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    parser.add_argument("--figure", type=Path, default=None, metavar="PNG",
+                        help="also draw the cost per AUH-step against N, one line per worker count")
+    args = parser.parse_args(argv)
+    agents, workers = _counts(args.agents, "--agents"), _counts(args.workers, "--workers")
+    if not args.stop_time > 0 or args.repeat < 1:
+        raise SystemExit("bench_scale: --stop-time must be > 0 and --repeat >= 1")
+    runs = []
+    for n in agents:
+        for k in workers:
+            if k > n:
+                continue  # more workers than agents: simulation.workers refuses it
+            runs.append(measure(n, k, args.stop_time, args.repeat))
+            if not args.json:
+                r = runs[-1]
+                print(f"N = {n:3d}  K = {k}  {r['steps']} steps  {r['wall_s']:8.3f} s  "
+                      f"{r['us_per_agent_step']:7.1f} us per AUH-step", flush=True)
+    if args.json:
+        print(json.dumps({"runs": runs, "load_average": list(os.getloadavg())}))
+    if args.figure is not None:
+        draw(runs, args.figure)
+    return 0
+
+
+def draw(runs: list[dict], path: Path) -> Path:
+    """The scaling figure: us per AUH-step against N (log axis), one line per worker count."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for k in sorted({r["workers"] for r in runs}):
+        mine = sorted((r["agents"], r["us_per_agent_step"]) for r in runs if r["workers"] == k)
+        ax.plot([n for n, _ in mine], [c for _, c in mine], "o-", label=f"{k} worker{'s' if k > 1 else ''}"
+                if k > 1 else "1 process")
+    ax.set_xscale("log", base=2)
+    ax.set_xlabel("AUHs in the formation N")
+    ax.set_ylabel("wall time per AUH and step (us)")
+    ax.set_ylim(bottom=0)
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    ax.set_title("Stepping cost, ring graphs, median of runs (shared 2-core machine)")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+if __name__ == "__main__":
+    sys.exit(main())

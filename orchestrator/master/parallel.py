@@ -1,0 +1,796 @@
+"""ParallelExecution: the simulators of a system structure stepped in K worker processes.
+
+The same life cycle and interface as :class:`~orchestrator.master.execution.Execution`::
+
+    partition = [["a_controller", "a_plant"], ["b_controller", "b_plant"]]
+    with ParallelExecution(structure, FixedStepAlgorithm(0.01, "gauss-seidel"), partition) as execution:
+        execution.initialize(check)
+        execution.add_observer(recorder)
+        outcome = execution.run(steps=1000)
+
+Each worker (a ``spawn`` process) loads the FMUs of its simulators with fmpy through
+:class:`~orchestrator.master.slave.Slave`; the master process keeps the simulators of no
+worker and evaluates the functions. Per macro step ``k``:
+
+1. the master calculates the functions from the outputs at ``t_k`` and writes their
+   outputs (with a "set me" flag) into shared memory;
+2. it sends one byte to each worker; every process steps its simulators in the global
+   order (Gauss-Seidel or Jacobi, :func:`~orchestrator.master.algorithm.step_simulators`),
+   reading the outputs of other processes at ``t_k`` from shared memory, and then
+   *publishes* its outputs at ``t_{k+1}``;
+3. each worker answers one byte (or, on failure, the error); then the observers run.
+
+Shared memory holds one slot per published block (one ``fmi2GetReal`` per block and
+step): the outputs another process reads through a connection (two slots, ``t_k`` and
+``t_{k+1}``, since the owner writes the new one while the others read the old one), the
+function inputs and their revision counters, and the blocks the observers asked for with
+:meth:`ParallelExecution.block` before :meth:`ParallelExecution.run` (one slot: they are read while
+the workers wait). A block read only by revision-gated function inputs is read from its FMU
+only when its counter moved, as in one process.
+
+The numbers equal one process bit for bit when every connection between two processes
+comes from a simulator that steps *later* in the order than its target (it then reads the
+``t_k`` value in one process too, and at initialization the value before propagation);
+other partitions are refused with :class:`~orchestrator.master.structure.StructureError`.
+Occasional reads (:meth:`~ParallelExecution.value`, blocks asked for during
+:meth:`~ParallelExecution.initialize`) are messages to the worker. Workers ignore SIGINT (the master
+stops them between steps) and are always shut down: leaving the ``with`` block sends them
+the quit byte, then terminates (and kills) any that do not exit.
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing
+import pickle
+import signal
+import time as wallclock
+from collections.abc import Callable
+from dataclasses import dataclass
+from multiprocessing.connection import wait
+from multiprocessing.shared_memory import SharedMemory
+from pathlib import Path
+
+import numpy as np
+
+from .algorithm import FixedStepAlgorithm, calculate_functions, propagate, resolve_connections, resolve_functions, \
+    step_simulators
+from .execution import ExecutionBase, read_descriptions, resolve_descriptions
+from .slave import SimulationError, Slave, unpack
+from .structure import StructureError, SystemStructure
+
+MASTER = -1  # owner index of the master process's simulators
+STEP, QUIT, OK = b"s", b"q", b"\x00"
+SHUTDOWN_TIMEOUT = 10.0  # s a worker gets to free its instances after the quit byte
+
+
+# -- the shared-memory layout ------------------------------------------------------
+@dataclass
+class Entry:
+    """One published block (or one function output) in shared memory.
+
+    ``kind``: ``"Real"`` / ``"Integer"`` (outputs published by ``owner`` after every step) or
+    ``"input"`` (values the master writes into ``owner``'s simulator, with a set flag after them).
+    ``slots``: 2 for a block read through a connection while its owner steps, else 1.
+    ``gate``: the Integer revision counter, if only gated function inputs read the block.
+    """
+
+    owner: int
+    simulator: str
+    names: tuple[str, ...]
+    kind: str
+    slots: int = 1
+    gate: str | None = None
+    ungated: bool = False
+    every: int = 1  # published after the steps k with k % every == 0 (and at the end of a run)
+    offset: int = 0
+
+    @property
+    def size(self) -> int:
+        return len(self.names) * self.slots + (1 if self.kind == "input" else 0)
+
+    def views(self, data: np.ndarray) -> list[np.ndarray]:
+        n = len(self.names)
+        return [data[self.offset + i * n:self.offset + (i + 1) * n] for i in range(self.slots)]
+
+    def flag(self, data: np.ndarray) -> np.ndarray:
+        return data[self.offset + len(self.names):self.offset + len(self.names) + 1]
+
+
+def _open_shared(size: int, name: str | None = None) -> tuple[SharedMemory, np.ndarray]:
+    memory = SharedMemory(name=name, create=name is None, size=max(8 * size, 8))
+    return memory, np.ndarray((size,), dtype=np.float64, buffer=memory.buf)
+
+
+class _Clock:
+    """Which slot holds the values of now: ``k`` completed steps -> slot ``k % 2``."""
+
+    def __init__(self):
+        self.k = 0
+
+
+class SharedBlock:
+    """A block of another process, read from (or, for a function output, written to) shared memory.
+
+    Same use as :class:`~orchestrator.master.slave.RealBlock`: ``get(t)``, ``values``, ``set(t, values)``.
+    """
+
+    def __init__(self, entry: Entry, clock: _Clock, failed: Callable[[], str | None], data: np.ndarray | None = None):
+        self.entry, self.names, self.n, self.simulator = entry, list(entry.names), len(entry.names), entry.simulator
+        self._clock, self._failed = clock, failed
+        self._views = self._flag = None
+        if data is not None:
+            self.bind(data)
+
+    def bind(self, data: np.ndarray) -> None:
+        """Point at the slots in ``data`` (once the shared memory exists)."""
+        self._views = self.entry.views(data)
+        self._flag = self.entry.flag(data) if self.entry.kind == "input" else None
+
+    @property
+    def values(self) -> np.ndarray:
+        return self._views[self._clock.k % len(self._views)]
+
+    def get(self, t: float) -> np.ndarray:
+        problem = self._failed()
+        if problem:  # after a failure the slots may hold half a step: never hand them out
+            raise SimulationError(f"{self.simulator}: no values at t = {t:.6g} s ({problem})", self.simulator, t)
+        return self._views[self._clock.k % len(self._views)]
+
+    def set(self, t: float, values: np.ndarray | None = None) -> None:
+        if values is not None:
+            self._views[0][:] = values
+        self._flag[0] = 1.0
+
+
+class SharedInteger(SharedBlock):
+    """An Integer of another process: ``read(t) -> int``."""
+
+    def __call__(self, t: float) -> int:
+        return int(self.get(t)[0])
+
+
+class _IntegerBlock:
+    """Integer outputs of one instance read with one raw ``fmi2GetInteger`` (worker side)."""
+
+    def __init__(self, slave: Slave, names):
+        from fmpy.fmi2 import fmi2Integer, fmi2ValueReference
+
+        self.slave, self.names, self.n = slave, list(names), len(names)
+        self.vr = (fmi2ValueReference * self.n)(*[slave.reference(n, "Integer") for n in names])
+        self.buffer = (fmi2Integer * self.n)()
+        self.raw = slave.fmu.dll.fmi2GetInteger
+
+    def get(self, t: float) -> np.ndarray:
+        status = self.raw(self.slave.component, self.vr, self.n, self.buffer)
+        if status > 1:
+            self.slave.fail(f"fmi2GetInteger({self.names[0]})", status, t)
+        return np.array(self.buffer[:], dtype=np.float64)
+
+
+class _Publisher:
+    """Copies one block of an own simulator into its shared slot after a step."""
+
+    def __init__(self, entry: Entry, source, data: np.ndarray, revision=None):
+        self.views, self.source, self.revision, self.seen = entry.views(data), source, revision, None
+        self.every = entry.every
+
+    def __call__(self, k: int, t: float, flush: bool = False) -> None:
+        if k % self.every and not flush:
+            return
+        if self.revision is not None:  # gated: read only when the counter moved (one process does the same)
+            count = self.revision(t)
+            if count == self.seen:
+                return
+            self.seen = count
+        self.views[k % len(self.views)][:] = self.source.get(t)
+
+
+class _SetInput:
+    """A function output for an own simulator: set it before the step when the master flagged it."""
+
+    def __init__(self, entry: Entry, data: np.ndarray, target):
+        self.values, self.flag, self.target = entry.views(data)[0], entry.flag(data), target
+
+    def __call__(self, t: float) -> None:
+        if self.flag[0]:
+            self.flag[0] = 0.0
+            self.target.set(t, self.values)
+
+
+# -- one process's share of the system ---------------------------------------------
+class _Partition:
+    """The simulators one process owns, stepped as the one-process algorithm would step them.
+
+    Used by the workers and by the master for its own simulators; ``remote(simulator,
+    variables)`` gives the block of a simulator another process owns.
+    """
+
+    def __init__(self, structure: SystemStructure, names: list[str], descriptions: dict, log=None):
+        self.structure, self.order = structure, [s.name for s in structure.simulators if s.name in set(names)]
+        self.slaves: dict[str, Slave] = {}
+        folders = {}
+        for name in self.order:
+            path = Path(structure.simulator(name).fmu)
+            if path not in folders:
+                folders[path] = unpack(path)
+            self.slaves[name] = Slave(name, descriptions[path], folders[path], log)
+        self.publishers, self.inputs, self.incoming = [], [], {}
+        self.data = self.memory = None
+
+    def block(self, simulator: str, variables):
+        return self.slaves[simulator].block(list(variables))
+
+    def enter_initialization(self, t0: float, wanted: list[tuple[str, tuple]]) -> dict:
+        """Instantiate, set the initial values, enter Initialization Mode; the values of ``wanted``
+        own blocks (read by other processes during propagation, so before it)."""
+        for slave in self.slaves.values():
+            slave.instantiate()
+            slave.setup(t0)
+        for name in self.order:
+            values = self.structure.simulator(name).initial_values
+            if values:
+                self.slaves[name].set_parameters(dict(values), t0)
+        for name in self.order:
+            self.slaves[name].enter_initialization(t0)
+        return {key: self.block(*key).get(t0).copy() for key in wanted}
+
+    def propagate(self, t0: float, remote_values: dict) -> None:
+        """The one-process propagation restricted to the own simulators; other processes' blocks
+        hold their values before propagation (``remote_values``)."""
+        init = {key: _Fixed(values) for key, values in remote_values.items()}
+        incoming = resolve_connections(self.structure, lambda s, v: init[(s, tuple(v))] if s not in self.slaves
+                                       else self.block(s, v), self.order)
+        propagate(self.order, incoming, t0)
+
+    def exit_initialization(self, t0: float) -> None:
+        for name in self.order:
+            self.slaves[name].exit_initialization(t0)
+
+    def attach(self, data: np.ndarray, entries: list[Entry], owner: int, clock: _Clock) -> None:
+        """Resolve the stepping data path over the shared slots of ``entries``."""
+        self.data = data
+        by_key = {(e.simulator, e.names, e.kind): e for e in entries}
+
+        def block(simulator, variables):
+            if simulator in self.slaves:
+                return self.block(simulator, variables)
+            return SharedBlock(by_key[(simulator, tuple(variables), "Real")], clock, lambda: None, data)
+
+        self.incoming = resolve_connections(self.structure, block, self.order)
+        self.publishers, self.inputs = [], []
+        for e in entries:
+            if e.owner != owner:
+                continue
+            slave = self.slaves[e.simulator]
+            if e.kind == "input":
+                self.inputs.append(_SetInput(e, data, slave.block(list(e.names))))
+            elif e.kind == "Integer":
+                self.publishers.append(_Publisher(e, _IntegerBlock(slave, e.names), data))
+            else:
+                gate = slave.integer_reader(e.gate) if e.gate else None
+                self.publishers.append(_Publisher(e, slave.block(list(e.names)), data, gate))
+
+    def step(self, method: str, k: int, t: float, h: float) -> None:
+        for set_input in self.inputs:
+            set_input(t)
+        step_simulators(method, self.order, self.incoming, self.slaves, t, h)
+
+    def publish(self, k: int, t: float, flush: bool = False) -> None:
+        """Copy the published blocks at step ``k`` (all of them if ``flush``) into their slots."""
+        for publisher in self.publishers:
+            publisher(k, t, flush)
+
+    def close(self) -> None:
+        for slave in self.slaves.values():
+            slave.close()
+
+
+@dataclass
+class _Fixed:
+    """A block with given values (another process's output during propagation)."""
+
+    values: np.ndarray
+
+    def get(self, t: float) -> np.ndarray:
+        return self.values
+
+
+# -- the worker process --------------------------------------------------------------
+@dataclass
+class _Plan:
+    """What a worker needs to know (pickled to it once)."""
+
+    index: int
+    names: list[str]
+    structure: SystemStructure
+    fmus: list[Path]  # read by the worker (faster than pickling the descriptions)
+    method: str
+    start: float
+    h: float
+    log: bool
+
+
+def _worker_main(plan: _Plan, conn) -> None:
+    """A worker: serve the master's commands, then one byte per step, until the quit byte."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole process group; the master decides
+    logs: list = []
+    log = (lambda instance, status, text: logs.append((instance, status, text))) if plan.log else None
+    state = {"partition": None, "memory": None}
+    try:
+        if _answer(conn, "load", plan, logs, lambda: state.update(partition=_Partition(
+                plan.structure, plan.names, read_descriptions(plan.fmus), log))):
+            _serve(plan, conn, state, logs)
+    except (EOFError, BrokenPipeError):
+        pass  # the master is gone
+    finally:
+        if state["partition"] is not None:
+            state["partition"].close()
+            state["partition"].data = None
+        if state["memory"] is not None:
+            state["memory"].close()
+
+
+def _serve(plan: _Plan, conn, state: dict, logs: list) -> None:
+    partition, clock = state["partition"], _Clock()
+
+    def attach(name, entries):
+        state["memory"], data = _open_shared(sum(e.size for e in entries), name)
+        partition.attach(data, entries, plan.index, clock)
+        partition.publish(0, plan.start)
+
+    while True:
+        message = conn.recv_bytes()
+        if message == STEP:
+            k = clock.k
+            t = plan.start + k * plan.h
+            if not _answer(conn, "step", plan, logs, lambda: partition.step(plan.method, k, t, plan.h), quiet=True):
+                continue
+            clock.k = k + 1
+            if _answer(conn, "publish", plan, logs, lambda: partition.publish(k + 1, t + plan.h), quiet=True):
+                if logs:
+                    _reply(conn, ("ok", None), logs)
+                else:
+                    conn.send_bytes(OK)
+        elif message == QUIT:
+            return
+        else:
+            command, *args = pickle.loads(message)
+            call = {"attach": lambda: attach(*args),
+                    "flush": lambda: partition.publish(clock.k, plan.start + clock.k * plan.h, True)}.get(
+                command, lambda: _COMMANDS[command](partition, *args))
+            _answer(conn, command, plan, logs, call)
+
+
+def _answer(conn, what: str, plan: _Plan, logs: list, call, quiet: bool = False) -> bool:
+    """Run ``call``; answer its result (unless ``quiet``) or its failure. True if it succeeded."""
+    try:
+        result = call()
+    except SimulationError as err:
+        _reply(conn, ("error", what, str(err), err.instance, err.time), logs)
+        return False
+    except Exception as err:  # a bug must reach the master as a message, not kill the worker silently
+        _reply(conn, ("error", what, f"worker {plan.index + 1}: {what} failed: {type(err).__name__}: {err}",
+                      plan.names[0], math.nan), logs)
+        return False
+    if not quiet:
+        _reply(conn, ("ok", result), logs)
+    return True
+
+
+def _reply(conn, message: tuple, logs: list) -> None:
+    conn.send_bytes(pickle.dumps((*message, list(logs))))
+    logs.clear()
+
+
+_COMMANDS = {
+    "enter": lambda p, t0, wanted: p.enter_initialization(t0, wanted),
+    "propagate": lambda p, t0, values: p.propagate(t0, values),
+    "exit": lambda p, t0: p.exit_initialization(t0),
+    "values": lambda p, simulator, names: p.block(simulator, names).values.copy(),
+    "get": lambda p, simulator, names, t: p.block(simulator, names).get(t).copy(),
+    "value": lambda p, simulator, name, t: p.slaves[simulator].get(name, t),
+}
+
+
+# -- the master ----------------------------------------------------------------------
+class WorkerError(SimulationError):
+    """A worker process died or broke the protocol."""
+
+
+class _RemoteBlock:
+    """A block of a worker asked for during initialization: read by a message (occasional reads)."""
+
+    def __init__(self, execution: "ParallelExecution", simulator: str, names: list[str]):
+        self.execution, self.simulator, self.names, self.n = execution, simulator, names, len(names)
+
+    @property
+    def values(self) -> np.ndarray:
+        return self.execution._ask(self.simulator, "values", self.simulator, self.names)
+
+    def get(self, t: float) -> np.ndarray:
+        return self.execution._ask(self.simulator, "get", self.simulator, self.names, t)
+
+
+class ParallelExecution(ExecutionBase):
+    """Runs a :class:`SystemStructure` over worker processes (see the module docstring).
+
+    Parameters
+    ----------
+    structure : SystemStructure
+    algorithm : FixedStepAlgorithm
+        Its ``order`` (default: the structure's) is the global stepping order.
+    partition : list of list of str
+        The simulators of each worker (at least one worker); the others stay in the master.
+    descriptions : dict, optional
+        ModelDescription per FMU path (read from the FMUs if not given).
+    log : callable, optional
+        ``log(instance, status, message)`` for every FMU log message (a worker's arrive
+        with its next answer, so messages of different workers may interleave differently
+        from one process).
+    """
+
+    def __init__(self, structure: SystemStructure, algorithm: FixedStepAlgorithm, partition, descriptions=None,
+                 log=None):
+        structure.check()
+        self.structure, self.algorithm, self.log = structure, algorithm, log
+        self.order = list(algorithm.order) if algorithm.order else [s.name for s in structure.simulators]
+        if sorted(self.order) != sorted(s.name for s in structure.simulators):
+            raise StructureError(f"algorithm order {self.order} must name every simulator once")
+        self.owner = assign_owners(structure, self.order, partition)
+        check_partition(structure, self.order, self.owner)
+        self.partition = [list(names) for names in partition]
+        self.descriptions = resolve_descriptions(structure, descriptions)
+        self.variables_of = {s.name: {v.name: v for v in self.descriptions[Path(s.fmu)].modelVariables}
+                             for s in structure.simulators}
+        self.observers: list = []
+        self.processes: list = []
+        self.conns: list = []
+        self.pending: set[int] = set()  # workers owing the answer to a step
+        self.local: _Partition | None = None
+        self.entries: dict[tuple, Entry] = {}
+        self.proxies: list[SharedBlock] = []
+        self.clock = _Clock()
+        self.memory = self.data = None
+        self.failure: str | None = None
+        self.initialized = False
+
+    # -- life cycle ------------------------------------------------------------
+    def open(self) -> None:
+        """Start the workers, which load their FMUs, and load the master's own (``with`` calls it)."""
+        context = multiprocessing.get_context("spawn")
+        for index, names in enumerate(self.partition):
+            fmus = {Path(self.structure.simulator(n).fmu) for n in names}
+            plan = _Plan(index, names, SystemStructure(self.structure.simulators, self.structure.connections),
+                         sorted(fmus), self.algorithm.method, self.algorithm.start, self.algorithm.h,
+                         self.log is not None)
+            mine, theirs = context.Pipe()
+            process = context.Process(target=_worker_main, args=(plan, theirs), daemon=True,
+                                      name=f"cosim-worker-{index + 1}")
+            process.start()
+            theirs.close()
+            self.processes.append(process)
+            self.conns.append(mine)
+        local = [n for n in self.order if self.owner[n] == MASTER]
+        self.local = _Partition(self.structure, local, self.descriptions, self.log)
+        self._gather(range(len(self.conns)), "loading the FMUs")
+
+    def close(self) -> None:
+        """Stop every worker (quit byte, then terminate, then kill), free every instance; never raises."""
+        for conn in self.conns:
+            try:
+                conn.send_bytes(QUIT)
+            except (OSError, ValueError):
+                pass
+        deadline = wallclock.monotonic() + SHUTDOWN_TIMEOUT
+        for process in self.processes:
+            process.join(max(0.0, deadline - wallclock.monotonic()))
+        for process in self.processes:
+            if process.is_alive():
+                process.terminate()
+                process.join(2.0)
+            if process.is_alive():
+                process.kill()
+                process.join(2.0)
+        for conn in self.conns:
+            conn.close()
+        self.processes, self.conns, self.pending = [], [], set()
+        if self.local is not None:
+            self.local.close()
+            self.local = None
+        if self.memory is not None:
+            self.data = None
+            self.memory.close()
+            self.memory.unlink()
+            self.memory = None
+
+    @property
+    def workers(self) -> list:
+        """The worker processes (``multiprocessing.Process``), in partition order."""
+        return list(self.processes)
+
+    def initialize(self, check: Callable[["ParallelExecution"], None] | None = None) -> None:
+        """As :meth:`Execution.initialize <orchestrator.master.execution.Execution.initialize>`, each
+        process for its own simulators, concurrently."""
+        t0 = self.start_time
+        crossing = sorted({(c.source, tuple(c.source_variables)) for c in self.structure.connections
+                           if self.owner[c.source] != self.owner[c.target]})
+        wanted = {w: [key for key in crossing if self.owner[key[0]] == w] for w in range(len(self.conns))}
+        workers = range(len(self.conns))
+        for w in workers:
+            self._send(w, ("enter", t0, wanted[w]))
+        values = self.local.enter_initialization(t0, [key for key in crossing if self.owner[key[0]] == MASTER])
+        for result in self._gather(workers, "entering Initialization Mode"):
+            values.update(result)
+        for w in workers:
+            self._send(w, ("propagate", t0, {k: v for k, v in values.items() if self._reads(w, k)}))
+        self.local.propagate(t0, {k: v for k, v in values.items() if self._reads(MASTER, k)})
+        self._gather(workers, "propagating the initial values")
+        if check is not None:
+            check(self)
+        for w in workers:
+            self._send(w, ("exit", t0))
+        self.local.exit_initialization(t0)
+        self._gather(workers, "leaving Initialization Mode")
+        self.initialized = True
+
+    # -- values ----------------------------------------------------------------
+    def block(self, simulator: str, variables, every: int = 1):
+        """The Real block of these variables, read every ``every`` steps (k % every == 0) and at the
+        end. A worker's is published then if asked for after :meth:`initialize` and before
+        :meth:`run`; asked for during initialization, it is read by a message."""
+        names = list(variables)
+        if self.owner[simulator] == MASTER:
+            return self.local.block(simulator, names)
+        if not self.initialized:
+            return _RemoteBlock(self, simulator, names)
+        return self._entry(simulator, names, "Real", every)
+
+    def integer(self, simulator: str, variable: str, every: int = 1):
+        """A reader ``read(t) -> int`` of one Integer variable (``every`` as for :meth:`block`)."""
+        if self.owner[simulator] == MASTER:
+            return self.local.slaves[simulator].integer_reader(variable)
+        return self._entry(simulator, [variable], "Integer", every, SharedInteger)
+
+    def value(self, simulator: str, variable: str):
+        """One variable of any type (a plain FMI get; a message to a worker)."""
+        if self.owner[simulator] == MASTER:
+            return self.local.slaves[simulator].get(variable, self.start_time)
+        return self._ask(simulator, "value", simulator, variable, self.start_time)
+
+    def has(self, simulator: str, variable: str) -> bool:
+        return variable in self.variables_of[simulator]
+
+    def variables(self, simulator: str) -> dict:
+        """The simulator's FMI variables by name."""
+        return self.variables_of[simulator]
+
+    # -- running ---------------------------------------------------------------
+    def _start_run(self) -> None:
+        self.functions = self._attach()
+
+    def _step(self, k: int) -> None:
+        """Macro step ``k`` over every process (see the module docstring)."""
+        local, method, h = self.local, self.algorithm.method, self.algorithm.h
+        t = self.algorithm.start + k * h
+        calculate_functions(self.functions, k, t)
+        for conn in self.conns:
+            conn.send_bytes(STEP)
+        self.pending.update(range(len(self.conns)))
+        local.step(method, k, t, h)
+        local.publish(k + 1, t + h)
+        self._finish_step(k)
+        self.clock.k = k + 1
+
+    def _end_run(self, consistent: bool) -> None:
+        if consistent and self.failure is None:
+            self._flush()  # every instance at the last completed step: the observers may read it
+
+    def _flush(self) -> None:
+        """Publish every block at the last completed step (for the observers' last reads); never raises."""
+        try:
+            workers = [w for w in range(len(self.conns)) if self.processes[w].is_alive()]
+            for w in workers:
+                self._send(w, ("flush",))
+            self._gather(workers, "flush")
+        except SimulationError as err:
+            self.failure = str(err)
+
+    def _finish_step(self, k: int) -> None:
+        """Wait for every worker's answer to step ``k``; raise the first failure in the global order."""
+        failures = []
+        for w, message in self._answers(set(self.pending), f"step {k} (t = {self.algorithm.time(k):.6g} s)"):
+            if message[0] == "error":
+                failures.append(message)
+        if failures:
+            position = {name: i for i, name in enumerate(self.order)}
+            steps = [f for f in failures if f[1] == "step"] or failures
+            _, phase, text, instance, t = min(steps, key=lambda f: position.get(f[3], len(position)))
+            err = SimulationError(text, instance, t)
+            err.after_step = phase == "publish"
+            self.failure = text
+            raise err
+
+    def _attach(self) -> list:
+        """Lay out the shared memory, let every process resolve its data path, publish ``t_0``."""
+        if self.memory is None:
+            self._layout()
+            entries = list(self.entries.values())
+            offset = 0
+            for e in entries:
+                e.offset, offset = offset, offset + e.size
+            self.memory, self.data = _open_shared(offset)
+            self.data[:] = 0.0
+            for w in range(len(self.conns)):
+                self._send(w, ("attach", self.memory.name, entries))
+            self.local.attach(self.data, entries, MASTER, self.clock)
+            self.local.publish(0, self.start_time)
+            self._gather(range(len(self.conns)), "publishing the initial values")
+        for proxy in self.proxies:
+            proxy.bind(self.data)
+
+        def block(simulator, variables):
+            if self.owner[simulator] == MASTER:
+                return self.local.block(simulator, variables)
+            kind = "input" if (simulator, tuple(variables), "input") in self.entries else "Real"
+            return SharedBlock(self.entries[(simulator, tuple(variables), kind)], self.clock, self._failed, self.data)
+
+        def integer(simulator, variable):
+            if self.owner[simulator] == MASTER:
+                return self.local.slaves[simulator].integer_reader(variable)
+            return SharedInteger(self.entries[(simulator, (variable,), "Integer")], self.clock, self._failed, self.data)
+
+        return resolve_functions(self.structure, block, integer)
+
+    def _failed(self) -> str | None:
+        return self.failure
+
+    def _layout(self) -> None:
+        """The published blocks the structure needs (connections between processes, function ports)."""
+        for c in self.structure.connections:
+            if self.owner[c.source] != self.owner[c.target]:
+                entry = self._declare(c.source, c.source_variables, "Real")
+                entry.slots, entry.ungated = 2, True
+        for c in self.structure.function_inputs:
+            if self.owner[c.source] != MASTER:
+                entry = self._declare(c.source, c.source_variables, "Real")
+                if c.revision and (entry.gate in (None, c.revision)) and not entry.ungated:
+                    entry.gate = c.revision
+                else:
+                    entry.ungated = True
+                if c.revision:
+                    self._declare(c.source, (c.revision,), "Integer")
+        for c in self.structure.function_outputs:
+            if self.owner[c.target] != MASTER:
+                self._declare(c.target, c.target_variables, "input")
+        for entry in self.entries.values():
+            if entry.ungated:
+                entry.gate = None
+
+    def _declare(self, simulator: str, names, kind: str) -> Entry:
+        key = (simulator, tuple(names), kind)
+        if key not in self.entries:
+            if self.memory is not None:
+                raise StructureError(f"{simulator}: blocks of a worker's simulator must be asked for before run() "
+                                     f"({', '.join(list(names)[:2])}...)")
+            self.entries[key] = Entry(self.owner[simulator], simulator, tuple(names), kind)
+        return self.entries[key]
+
+    def _entry(self, simulator: str, names: list[str], kind: str, every: int, proxy=SharedBlock):
+        """An observer's block: published every ``every`` steps; a proxy that reads its slot once run()
+        laid them out."""
+        new = (simulator, tuple(names), kind) not in self.entries
+        entry = self._declare(simulator, names, kind)
+        entry.every = every if new and not entry.ungated else math.gcd(entry.every, every)
+        entry.ungated = True
+        self.proxies.append(proxy(entry, self.clock, self._failed))
+        return self.proxies[-1]
+
+    def _reads(self, owner: int, key: tuple) -> bool:
+        return any(c.source == key[0] and tuple(c.source_variables) == key[1] and self.owner[c.target] == owner
+                   for c in self.structure.connections)
+
+    # -- messages --------------------------------------------------------------
+    def _send(self, w: int, message: tuple) -> None:
+        self._drain()
+        try:
+            self.conns[w].send_bytes(pickle.dumps(message))
+        except (OSError, ValueError):
+            raise self._dead(w, f"'{message[0]}'") from None
+
+    def _ask(self, simulator: str, command: str, *args):
+        """One command to the worker owning ``simulator``; its answer (raises its SimulationError)."""
+        w = self.owner[simulator]
+        self._send(w, (command, *args))
+        return self._gather([w], command)[0]
+
+    def _gather(self, workers, what: str) -> list:
+        """Every answer of ``workers`` (sent a command); raise the first failure."""
+        results, failure = [], None
+        for w, message in self._answers(set(workers), what):
+            if message[0] == "error":
+                failure = failure or SimulationError(message[2], message[3], message[4])
+            else:
+                results.append(message[1])
+        if failure is not None:
+            raise failure
+        return results
+
+    def _drain(self) -> None:
+        """Read answers still owed (a step interrupted by Ctrl-C) before a new command."""
+        if self.pending:
+            try:
+                list(self._answers(set(self.pending), "the interrupted step"))
+            except SimulationError:
+                pass
+
+    def _answers(self, workers: set, what: str):
+        """Yield ``(worker, message)`` as the answers arrive; a worker that dies raises WorkerError."""
+        waiting = {self.conns[w]: w for w in workers}
+        sentinels = {self.processes[w].sentinel: w for w in workers}
+        while waiting:
+            for ready in wait(list(waiting) + list(sentinels)):
+                if ready in waiting:
+                    w = waiting.pop(ready)
+                    try:
+                        data = ready.recv_bytes()
+                    except (EOFError, OSError):
+                        raise self._dead(w, what) from None
+                    self.pending.discard(w)
+                    sentinels.pop(self.processes[w].sentinel, None)
+                    yield w, self._message(data)
+                elif ready in sentinels and not self.conns[sentinels[ready]].poll():
+                    raise self._dead(sentinels[ready], what)
+
+    def _message(self, data: bytes) -> tuple:
+        if data == OK:
+            return ("ok", None)
+        message = pickle.loads(data)
+        if self.log is not None:
+            for instance, status, text in message[-1]:
+                self.log(instance, status, text)
+        return message[:-1]
+
+    def _dead(self, w: int, what: str) -> WorkerError:
+        process = self.processes[w]
+        process.join(0.5)
+        code = process.exitcode
+        names = self.partition[w]
+        self.failure = f"worker {w + 1} died"
+        return WorkerError(f"worker {w + 1} ({names[0]} .. {names[-1]}, pid {process.pid}) died"
+                           f"{'' if code is None else f' with exit code {code}'} during {what}", names[0], math.nan)
+
+
+def assign_owners(structure: SystemStructure, order: list[str], partition) -> dict[str, int]:
+    """Simulator -> worker index (or :data:`MASTER`); raises StructureError for a bad partition."""
+    known = {s.name for s in structure.simulators}
+    owner = {name: MASTER for name in order}
+    if not partition:
+        raise StructureError("partition: give at least one worker's simulators")
+    for w, names in enumerate(partition):
+        if not names:
+            raise StructureError(f"partition: worker {w + 1} has no simulators")
+        for name in names:
+            if name not in known:
+                raise StructureError(f"partition: worker {w + 1}: no simulator {name!r}")
+            if owner[name] != MASTER:
+                raise StructureError(f"partition: {name} is in worker {owner[name] + 1} and worker {w + 1}")
+            owner[name] = w
+    return owner
+
+
+def check_partition(structure: SystemStructure, order: list[str], owner: dict[str, int]) -> None:
+    """Refuse a partition that would change the numbers: a connection between two processes must
+    come from a simulator that steps later than its target (see the module docstring)."""
+    position = {name: i for i, name in enumerate(order)}
+
+    def where(name):
+        return "the master" if owner[name] == MASTER else f"worker {owner[name] + 1}"
+
+    for c in structure.connections:
+        if owner[c.source] != owner[c.target] and position[c.source] < position[c.target]:
+            raise StructureError(
+                f"partition: connection {c.source} -> {c.target} goes from {where(c.source)} to {where(c.target)}, "
+                f"but {c.source} steps first, so {c.target} would read it before it stepped in another process; "
+                "put both simulators in the same worker"
+            )

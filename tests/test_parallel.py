@@ -1,0 +1,205 @@
+"""Parallel stepping (orchestrator.master.parallel): the same bytes as one process, failures, shutdown.
+
+The reference of every comparison is the one-process Execution (itself equal to the direct
+run bit for bit, tests/test_direct.py); the scenarios are the benchmark's ring formations
+made from the paper's settings, with the weight exchange on.
+"""
+
+import json
+import multiprocessing
+import os
+import sys
+
+import pytest
+import tomlw
+from numpy.testing import assert_allclose
+
+from conftest import ROOT
+from orchestrator.cli import main
+from orchestrator.formation.scenario import ScenarioError, parse_scenario
+from orchestrator.master.parallel import MASTER, assign_owners, check_partition
+from orchestrator.master.structure import Connection, Simulator, StructureError, SystemStructure
+from orchestrator.runner import prepare, run_scenario
+
+sys.path.insert(0, str(ROOT / "benchmarks"))
+from bench_scale import ring_scenario  # noqa: E402
+
+pytestmark = pytest.mark.scenario
+
+
+def ring(agents, workers, algorithm="gauss-seidel", stop_time=0.35, **simulation):
+    """A ring formation with the paper's settings (``beta_inf`` widened for Jacobi, D7)."""
+    raw = ring_scenario(agents, stop_time, workers, algorithm).raw
+    raw["simulation"].update(simulation)
+    if algorithm == "jacobi":
+        raw["controller"]["parameters"]["beta_inf"] = 0.1
+    return parse_scenario(raw, ROOT / "scenarios" / "paper_lozenge.toml")
+
+
+def assert_no_workers_left(pids=()):
+    """No child process of ours is alive (and the given pids are gone)."""
+    assert multiprocessing.active_children() == []
+    for pid in pids:
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
+
+
+def worker_pids():
+    return [p.pid for p in multiprocessing.active_children() if p.name.startswith("cosim-worker-")]
+
+
+@pytest.mark.parametrize(
+    "agents, workers, algorithm, exchange_period",
+    [
+        (4, 2, "gauss-seidel", 0.01),  # the paper's size, even split
+        (4, 2, "jacobi", 0.01),
+        (5, 2, "gauss-seidel", 0.01),  # uneven split: 3 + 2 agents
+        (5, 2, "jacobi", 0.01),
+        (5, 3, "gauss-seidel", 0.03),  # 2 + 2 + 1, exchange every third step
+    ],
+)
+def test_results_equal_one_process_byte_for_byte(tmp_path, agents, workers, algorithm, exchange_period):
+    runs = {}
+    for k in (1, workers):
+        runs[k] = run_scenario(ring(agents, k, algorithm, exchange_period=exchange_period), tmp_path / f"w{k}")
+        assert runs[k].complete, runs[k].outcome.error
+    one, many = runs[1], runs[workers]
+    # 0.35 s: output rows at 0, 0.1, 0.2, 0.3 and the last step 0.35, off the grid
+    assert_allclose(one.table()["time"], [0.0, 0.1, 0.2, 0.3, 0.35], rtol=0, atol=1e-12)
+    assert (tmp_path / "w1" / "results.csv").read_bytes() == (tmp_path / f"w{workers}" / "results.csv").read_bytes()
+    assert json.dumps(one.summary["agents"]) == json.dumps(many.summary["agents"])
+    assert one.summary["scenario"]["hash"] == many.summary["scenario"]["hash"]  # workers: how, not what
+    degrees = [sum(row) for row in ring(agents, 1).adjacency]
+    assert min(degrees) >= 1  # every controller takes part in the weight exchange
+    assert_no_workers_left()
+
+
+def test_a_failing_plant_in_a_worker_ends_with_exit_1_and_the_same_partial_table(tmp_path, capsys):
+    outs = {}
+    for k in (1, 2):
+        raw = ring(4, k, stop_time=2.0).raw
+        raw["agents"][3]["plant_parameters"] = {"theta_limit": 0.002}  # auh4, in worker 2: fails in the transient
+        path = tmp_path / f"fail{k}.toml"
+        path.write_text(tomlw.dumps(raw))
+        outs[k] = tmp_path / f"run{k}"
+        assert main(["run", str(path), "--out", str(outs[k]), "--no-plots", "--workers", str(k)]) == 1
+    printed = capsys.readouterr()
+    assert "INCOMPLETE" in printed.out
+    one, two = (json.loads((outs[k] / "summary.json").read_text()) for k in (1, 2))
+    assert not two["complete"] and "auh4_plant: fmi2DoStep" in two["error"] and "at t = " in two["error"]
+    assert two["error"] == one["error"] and two["steps"] == one["steps"] and 0 < two["steps"] < 200
+    assert (outs[1] / "results.csv").read_bytes() == (outs[2] / "results.csv").read_bytes()
+    assert_no_workers_left()
+
+
+def test_a_worker_that_dies_ends_the_run_with_an_error_naming_it(tmp_path):
+    killed = []
+
+    def kill_worker_2(k, t):
+        if k == 5:
+            pid = next(p.pid for p in multiprocessing.active_children() if p.name == "cosim-worker-2")
+            os.kill(pid, 9)
+            killed.append(pid)
+
+    result = run_scenario(ring(4, 2, stop_time=0.2), tmp_path / "dead", progress=kill_worker_2)
+    assert result.exit_code == 1 and not result.complete
+    assert "worker 2 (auh3_controller .. auh4_plant" in result.summary["error"]
+    assert "died with exit code -9 during step 5" in result.summary["error"]
+    assert result.outcome.steps == 5
+    assert result.table()["time"][-1] == pytest.approx(0.0)  # rows every 0.1 s; step 5 was mid-way
+    assert_no_workers_left(killed)
+
+
+@pytest.mark.parametrize("stop_at", [7, 20])
+def test_stop_ends_cleanly_with_the_same_table_and_no_worker_left(tmp_path, stop_at):
+    tables = {}
+    for k in (1, 2):
+        seen = []
+        pids = []
+
+        def stop():
+            seen.append(None)
+            if k > 1 and not pids:
+                pids.extend(worker_pids())
+            return len(seen) > stop_at
+
+        result = run_scenario(ring(4, k, stop_time=0.5), tmp_path / f"s{k}", stop=stop)
+        assert result.outcome.interrupted and result.outcome.steps == stop_at
+        assert result.summary["error"].startswith("interrupted")
+        tables[k] = (tmp_path / f"s{k}" / "results.csv").read_bytes()
+        if k > 1:
+            assert len(pids) == 2
+            assert_no_workers_left(pids)
+    assert tables[1] == tables[2]  # including the last completed step, off the output grid
+
+
+@pytest.mark.parametrize(
+    "agents, workers, blocks",
+    [
+        (4, 2, [[1, 2], [3, 4]]),
+        (5, 2, [[1, 2, 3], [4, 5]]),
+        (5, 3, [[1, 2], [3, 4], [5]]),
+        (4, 4, [[1], [2], [3], [4]]),
+    ],
+)
+def test_the_formation_assigns_agents_in_contiguous_blocks(agents, workers, blocks):
+    form = prepare(ring(agents, workers))
+    expected = [[n for i in block for n in (f"auh{i}_controller", f"auh{i}_plant")] for block in blocks]
+    assert form.partition(workers) == expected
+    owner = assign_owners(form.structure, [s.name for s in form.structure.simulators], expected)
+    assert owner["leader"] == MASTER
+    check_partition(form.structure, [s.name for s in form.structure.simulators], owner)  # accepted
+
+
+def _pair_structure():
+    sims = [Simulator(n, "x.fmu") for n in ("a_controller", "a_plant", "leader")]
+    connections = [Connection("leader", ("y",), "a_controller", ("u",)),
+                   Connection("a_plant", ("y",), "a_controller", ("v",)),
+                   Connection("a_controller", ("y",), "a_plant", ("u",))]
+    return SystemStructure(sims, connections)
+
+
+@pytest.mark.parametrize(
+    "partition, message",
+    [
+        ([["a_controller"], ["a_plant"]],
+         "partition: connection a_controller -> a_plant goes from worker 1 to worker 2, but a_controller steps first"),
+        ([["leader", "a_plant"]], "connection a_controller -> a_plant goes from the master to worker 1"),
+        ([["a_controller"], ["a_controller"]], "partition: a_controller is in worker 1 and worker 2"),
+        ([["a_controller", "nobody"]], "partition: worker 1: no simulator 'nobody'"),
+        ([[]], "partition: worker 1 has no simulators"),
+        ([], "partition: give at least one worker's simulators"),
+    ],
+)
+def test_a_partition_that_would_change_the_numbers_is_refused(partition, message):
+    structure = _pair_structure()
+    order = [s.name for s in structure.simulators]
+    with pytest.raises(StructureError) as err:
+        check_partition(structure, order, assign_owners(structure, order, partition))
+    assert message in str(err.value)
+
+
+@pytest.mark.parametrize(
+    "workers, message",
+    [
+        (0, "simulation.workers: must be a whole number from 1 to the number of agents (4), got 0"),
+        (5, "simulation.workers: must be a whole number from 1 to the number of agents (4), got 5"),
+        (1.5, "simulation.workers: must be a whole number from 1 to the number of agents (4), got 1.5"),
+        ("two", "simulation.workers: expected a number, got 'two'"),
+    ],
+)
+def test_the_workers_field_is_validated(workers, message):
+    raw = ring(4, 1).raw
+    raw["simulation"]["workers"] = workers
+    with pytest.raises(ScenarioError) as err:
+        parse_scenario(raw, ROOT / "scenarios" / "paper_lozenge.toml")
+    assert message in str(err.value)
+
+
+@pytest.mark.parametrize("flag, message", [("0", "--workers: 0 must be from 1 to the number of agents (2)"),
+                                           ("3", "--workers: 3 must be from 1 to the number of agents (2)")])
+def test_the_workers_flag_is_checked_with_exit_2(tmp_path, capsys, flag, message):
+    code = main(["run", str(ROOT / "scenarios" / "two_auh.toml"), "--out", str(tmp_path / "x"), "--workers", flag])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err

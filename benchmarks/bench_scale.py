@@ -57,19 +57,30 @@ def ring_scenario(agents: int, stop_time: float, workers: int = 1, algorithm: st
     return parse_scenario(raw, PAPER)
 
 
-def measure(agents: int, workers: int, stop_time: float, repeat: int) -> dict:
-    """Median stepping-loop wall time of ``repeat`` runs."""
-    walls, steps = [], 0
+def stepping_time(agents: int, workers: int, stop_time: float) -> tuple[float, int]:
+    """Wall time (s) of one run's stepping loop and its step count."""
+    with tempfile.TemporaryDirectory(prefix="auh_bench_scale_") as out:
+        result = run_scenario(ring_scenario(agents, stop_time, workers), out)
+    if not result.complete:
+        raise SystemExit(f"bench_scale: N = {agents}, K = {workers} failed: {result.outcome.error}")
+    return result.outcome.wall_time, result.outcome.steps
+
+
+def measure(agents: int, workers: list[int], stop_time: float, repeat: int) -> list[dict]:
+    """Median stepping-loop wall time of ``repeat`` runs per worker count. The worker counts take
+    turns (K = 1, 2, 1, 2, ...), so a load that drifts on the shared machine hits all of them alike."""
+    walls = {k: [] for k in workers}
+    steps = 0
     for _ in range(repeat):
-        with tempfile.TemporaryDirectory(prefix="auh_bench_scale_") as out:
-            result = run_scenario(ring_scenario(agents, stop_time, workers), out)
-        if not result.complete:
-            raise SystemExit(f"bench_scale: N = {agents}, K = {workers} failed: {result.outcome.error}")
-        walls.append(result.outcome.wall_time)
-        steps = result.outcome.steps
-    wall = statistics.median(walls)
-    return {"agents": agents, "workers": workers, "steps": steps, "wall_s": wall,
-            "us_per_agent_step": 1e6 * wall / (steps * agents), "wall_s_all": walls}
+        for k in workers:
+            wall, steps = stepping_time(agents, k, stop_time)
+            walls[k].append(wall)
+    runs = []
+    for k in workers:
+        wall = statistics.median(walls[k])
+        runs.append({"agents": agents, "workers": k, "steps": steps, "wall_s": wall,
+                     "us_per_agent_step": 1e6 * wall / (steps * agents), "wall_s_all": walls[k]})
+    return runs
 
 
 def _counts(text: str, flag: str) -> list[int]:
@@ -98,13 +109,11 @@ def main(argv=None) -> int:
         raise SystemExit("bench_scale: --stop-time must be > 0 and --repeat >= 1")
     runs = []
     for n in agents:
-        for k in workers:
-            if k > n:
-                continue  # more workers than agents: simulation.workers refuses it
-            runs.append(measure(n, k, args.stop_time, args.repeat))
+        # more workers than agents: simulation.workers refuses it
+        for r in measure(n, [k for k in workers if k <= n], args.stop_time, args.repeat):
+            runs.append(r)
             if not args.json:
-                r = runs[-1]
-                print(f"N = {n:3d}  K = {k}  {r['steps']} steps  {r['wall_s']:8.3f} s  "
+                print(f"N = {n:3d}  K = {r['workers']}  {r['steps']} steps  {r['wall_s']:8.3f} s  "
                       f"{r['us_per_agent_step']:7.1f} us per AUH-step", flush=True)
     if args.json:
         print(json.dumps({"runs": runs, "load_average": list(os.getloadavg())}))
@@ -126,12 +135,13 @@ def draw(runs: list[dict], path: Path) -> Path:
         ax.plot([n for n, _ in mine], [c for _, c in mine], "o-", label=f"{k} worker{'s' if k > 1 else ''}"
                 if k > 1 else "1 process")
     ax.set_xscale("log", base=2)
+    ax.set_xticks(sorted({r["agents"] for r in runs}), [str(n) for n in sorted({r["agents"] for r in runs})])
     ax.set_xlabel("AUHs in the formation N")
     ax.set_ylabel("wall time per AUH and step (us)")
     ax.set_ylim(bottom=0)
     ax.grid(True, alpha=0.3)
     ax.legend()
-    ax.set_title("Stepping cost, ring graphs, median of runs (shared 2-core machine)")
+    ax.set_title("Stepping cost per AUH-step (ring graphs, medians)")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)

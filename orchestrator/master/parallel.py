@@ -202,8 +202,9 @@ class _SetInput:
 class _Partition:
     """The simulators one process owns, stepped as the one-process algorithm would step them.
 
-    Used by the workers and by the master for its own simulators; ``remote(simulator,
-    variables)`` gives the block of a simulator another process owns.
+    Used by the workers and by the master for its own simulators; the blocks of simulators
+    other processes own are :class:`_Fixed` values during propagation and :class:`SharedBlock`
+    slots once :meth:`attach` laid them out.
     """
 
     def __init__(self, structure: SystemStructure, names: list[str], descriptions: dict, log=None):
@@ -216,7 +217,7 @@ class _Partition:
                 folders[path] = unpack(path)
             self.slaves[name] = Slave(name, descriptions[path], folders[path], log)
         self.publishers, self.inputs, self.incoming = [], [], {}
-        self.data = self.memory = None
+        self.data = None
 
     def block(self, simulator: str, variables):
         return self.slaves[simulator].block(list(variables))

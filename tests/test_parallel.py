@@ -27,10 +27,11 @@ from bench_scale import ring_scenario  # noqa: E402
 pytestmark = pytest.mark.scenario
 
 
-def ring(agents, workers, algorithm="gauss-seidel", stop_time=0.35, **simulation):
+def ring(agents, workers, algorithm="gauss-seidel", stop_time=0.35, learning=None, **simulation):
     """A ring formation with the paper's settings (``beta_inf`` widened for Jacobi, D7)."""
     raw = ring_scenario(agents, stop_time, workers, algorithm).raw
     raw["simulation"].update(simulation)
+    raw["learning"].update(learning or {})
     if algorithm == "jacobi":
         raw["controller"]["parameters"]["beta_inf"] = 0.1
     return parse_scenario(raw, ROOT / "scenarios" / "paper_lozenge.toml")
@@ -49,25 +50,31 @@ def worker_pids():
 
 
 @pytest.mark.parametrize(
-    "agents, workers, algorithm, exchange_period",
+    "agents, workers, algorithm, exchange_period, window",
     [
-        (4, 2, "gauss-seidel", 0.01),  # the paper's size, even split
-        (4, 2, "jacobi", 0.01),
-        (5, 2, "gauss-seidel", 0.01),  # uneven split: 3 + 2 agents
-        (5, 2, "jacobi", 0.01),
-        (5, 3, "gauss-seidel", 0.03),  # 2 + 2 + 1, exchange every third step
+        (4, 2, "gauss-seidel", 0.01, None),  # the paper's size, even split
+        (4, 2, "jacobi", 0.01, None),
+        (5, 2, "gauss-seidel", 0.01, None),  # uneven split: 3 + 2 agents
+        (5, 2, "jacobi", 0.01, None),
+        (5, 3, "gauss-seidel", 0.03, None),  # 2 + 2 + 1, exchange every third step
+        # experience from 0.2 s: the broadcast counters stop, the gated exchange skips the weights
+        (4, 2, "gauss-seidel", 0.01, [0.1, 0.2]),
     ],
 )
-def test_results_equal_one_process_byte_for_byte(tmp_path, agents, workers, algorithm, exchange_period):
+def test_results_equal_one_process_byte_for_byte(tmp_path, agents, workers, algorithm, exchange_period, window):
     runs = {}
+    learning = {"window": window} if window else None
     for k in (1, workers):
-        runs[k] = run_scenario(ring(agents, k, algorithm, exchange_period=exchange_period), tmp_path / f"w{k}")
+        runs[k] = run_scenario(ring(agents, k, algorithm, learning=learning, exchange_period=exchange_period),
+                               tmp_path / f"w{k}")
         assert runs[k].complete, runs[k].outcome.error
     one, many = runs[1], runs[workers]
     # 0.35 s: output rows at 0, 0.1, 0.2, 0.3 and the last step 0.35, off the grid
     assert_allclose(one.table()["time"], [0.0, 0.1, 0.2, 0.3, 0.35], rtol=0, atol=1e-12)
     assert (tmp_path / "w1" / "results.csv").read_bytes() == (tmp_path / f"w{workers}" / "results.csv").read_bytes()
     assert json.dumps(one.summary["agents"]) == json.dumps(many.summary["agents"])
+    if window:
+        assert all(a["switch_time"] == pytest.approx(0.2) for a in many.summary["agents"].values())
     assert one.summary["scenario"]["hash"] == many.summary["scenario"]["hash"]  # workers: how, not what
     degrees = [sum(row) for row in ring(agents, 1).adjacency]
     assert min(degrees) >= 1  # every controller takes part in the weight exchange

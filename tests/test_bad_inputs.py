@@ -236,7 +236,7 @@ COMMANDS = [  # (id, argv builder, exit code, expected message)
     ("run --out under a file", cli("run", "{root}/good.toml", "--out", "{root}/a_file/run"), 2, r"--out: .*a_file/run is under .*a_file, which is a file"),
     ("run --out unwritable", cli("run", "{root}/good.toml", "--out", "/sys/auh_formation_run"), 2, r"--out: cannot write in /sys"),
     ("run --out a finished run", cli("run", "{root}/good.toml", "--out", "{root}/finished"), 2,
-     r"--out: .*finished already holds files .*--overwrite"),
+     r"--out: .*finished already holds files.*--overwrite"),
     ("bad scenario into a finished run", cli("run", "{root}/latin1.toml", "--out", "{root}/finished", "--overwrite"), 2,
      r"latin1.toml: not UTF-8"),
     ("bad initialization into a finished run", lambda r: ["run", _scenario(r, agent(0, "eta0", [20.0, -40.0, 0, 0, 0, 0])),

@@ -87,6 +87,7 @@ class Scenario:
     directed: bool
     raw: dict
     network: "NetworkSpec | None" = None  # orchestrator.formation.network; None: an ideal network
+    workers: int = 1  # processes stepping the agents (orchestrator.master.parallel); never changes the numbers
 
     @property
     def steps(self) -> int:
@@ -103,12 +104,18 @@ class Scenario:
     @property
     def hash(self) -> str:
         """SHA-256 of the scenario's canonical content (after overrides)."""
-        text = json.dumps(self.raw, sort_keys=True, default=str)
+        raw = copy.deepcopy(self.raw)
+        raw.get("simulation", {}).pop("workers", None)  # how it runs, not what: the same numbers
+        text = json.dumps(raw, sort_keys=True, default=str)
         return hashlib.sha256(text.encode()).hexdigest()
 
     def with_stop_time(self, stop_time: float) -> "Scenario":
         """This scenario run until ``stop_time`` (s); see :func:`with_overrides`."""
         return with_overrides(self, {"simulation.stop_time": stop_time})
+
+    def with_workers(self, workers: int) -> "Scenario":
+        """This scenario stepped by ``workers`` processes (the numbers do not change)."""
+        return with_overrides(self, {"simulation.workers": workers})
 
 
 class _Table:
@@ -324,6 +331,7 @@ def parse_scenario(raw: dict, source: Path | None = None) -> Scenario:
     if steps > MAX_STEPS:
         raise sim.error("stop_time", f"(stop_time - start_time) / step_size = {steps} steps is more than the "
                                      f"{MAX_STEPS} a run may have; shorten the run or raise step_size")
+    workers = sim.get("workers", float, 1.0)
     sim.finish()
 
     fmus_table = top.table("fmus")
@@ -399,6 +407,9 @@ def parse_scenario(raw: dict, source: Path | None = None) -> Scenario:
         if abs(agents[-1].eta0[4]) >= math.pi / 2:
             raise a.error("eta0", "the initial pitch eta0[5] must be within (-pi/2, pi/2)")
     names = [a.name for a in agents]
+    if workers != int(workers) or not 1 <= workers <= len(agents):
+        raise sim.error("workers", f"must be a whole number from 1 to the number of agents ({len(agents)}), "
+                                   f"got {workers:g}")
     if {**controller, **learned}.get("learning") == "experience" or any(
         a.controller_parameters.get("learning") == "experience" for a in agents
     ):
@@ -456,6 +467,7 @@ def parse_scenario(raw: dict, source: Path | None = None) -> Scenario:
         directed=kind == "directed",
         raw=raw,
         network=network,
+        workers=int(workers),
     )
 
 

@@ -429,7 +429,9 @@ def test_dead_worker_is_replaced_and_its_case_retried_once(tmp_path):
                                    task=die_on_first_case)
     assert [r["status"] for r in result.rows] == ["ok", "failed"]
     assert "KilledWorker" in result.rows[1]["error"] and "(attempts: 2)" in result.rows[1]["error"]
-    assert sum("retrying once" in m for m in messages) == 1
+    retried = [m for m in messages if "retrying once" in m]
+    # the dying case is retried once; a case queued on the same worker may be lost with it and retried too
+    assert any(m.startswith(result.rows[1]["id"]) for m in retried) and len(retried) <= 2
 
 
 # -- the build lock ----------------------------------------------------------------

@@ -32,6 +32,7 @@ def empirical_cdf(samples) -> tuple[np.ndarray, np.ndarray]:
 def plot_campaign(out: Path, sweep, rows: list[dict]) -> list[Path]:
     """Draw the figures that fit the sweep's shape into ``out``; returns their paths."""
     import matplotlib
+    import matplotlib.ticker
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -80,6 +81,9 @@ def plot_campaign(out: Path, sweep, rows: list[dict]) -> list[Path]:
             ax1.set(xlabel=label, ylabel="cases", title=f"{sweep.name}: {name} histogram ({_failed(y)})")
             ax2.step(x, F, where="post")
             ax2.set(xlabel=label, ylabel="F(x)", title="empirical CDF", ylim=(0, 1.02))
+            for ax in (ax1, ax2):  # small errors: 1e-4 m as "1.4 x 1e-4", few ticks
+                ax.ticklabel_format(axis="x", style="sci", scilimits=(-2, 3))
+                ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(5))
             paths.append(_save(fig, out / f"{name}_distribution.png"))
     return paths
 

@@ -12,7 +12,8 @@ run the same cases with :func:`orchestrator.runner.run_scenario`:
   (``total``) and without the start (``cases``: from the cluster being up to the return,
   its stop included).
 
-Prints the medians over ``--repeat`` and the ratios sequential / campaign. The issue's
+Prints the medians over ``--repeat``, the ratios sequential / campaign of the medians and the
+median of the per-repeat ratios (robust to a load that drifts between repeats). The issue's
 target is a speed-up >= 1.7x on 2 workers; on a machine shared with other jobs the
 workers get less than a core each, so say how loaded the machine was (load average).
 """
@@ -92,13 +93,17 @@ def main() -> None:
                   f"load average {os.getloadavg()[0]:.1f}", flush=True)
     m = {"sequential": statistics.median(seq), "campaign_total": statistics.median(total),
          "campaign_cases": statistics.median(inner)}
+    # paired ratios (each repeat's two sides ran minutes apart): robust to a load that drifts between repeats
+    m |= {"speedup_paired": statistics.median(a / b for a, b in zip(seq, total)),
+          "speedup_paired_cases": statistics.median(a / b for a, b in zip(seq, inner))}
     m |= {"speedup_total": m["sequential"] / m["campaign_total"], "speedup_cases": m["sequential"] / m["campaign_cases"],
           "cases": args.cases, "workers": args.workers, "stop_time": args.stop_time, "repeat": args.repeat,
           "cpu_count": os.cpu_count(), "load_average_1min": os.getloadavg()[0]}
     print(f"median of {args.repeat}: {args.cases} cases of two_auh ({args.stop_time:g} s): sequential "
           f"{m['sequential']:.1f} s, campaign on {args.workers} workers {m['campaign_total']:.1f} s with the cluster's "
           f"start and stop ({m['campaign_cases']:.1f} s of cases): speed-up {m['speedup_total']:.2f}x "
-          f"({m['speedup_cases']:.2f}x without start and stop)")
+          f"({m['speedup_cases']:.2f}x without start and stop); median of the per-repeat ratios "
+          f"{m['speedup_paired']:.2f}x ({m['speedup_paired_cases']:.2f}x)")
     if args.json:
         args.json.write_text(json.dumps(m, indent=2))
 

@@ -80,17 +80,6 @@ def J(eta: np.ndarray, theta_limit: float = THETA_LIMIT) -> np.ndarray:
     return np.array([R[0] + z, R[1] + z, R[2] + z, z + T[0], z + T[1], z + T[2]])
 
 
-def pose_rate(eta, nu, theta_limit: float = THETA_LIMIT) -> list[float]:
-    """``eta_dot = J(eta) nu`` on plain floats (the plant's hot path; same rows as :func:`J`)."""
-    phi, theta = eta[3], eta[4]
-    R = _rzyx_rows(phi, theta, eta[5])
-    T = _tzyx_rows(phi, theta, theta_limit)
-    u, v, w, p, q, r = nu
-    return [R[0][0] * u + R[0][1] * v + R[0][2] * w, R[1][0] * u + R[1][1] * v + R[1][2] * w,
-            R[2][0] * u + R[2][1] * v + R[2][2] * w, p + T[0][1] * q + T[0][2] * r,
-            T[1][1] * q + T[1][2] * r, T[2][1] * q + T[2][2] * r]
-
-
 def body_rate(eta, eta_dot, theta_limit: float = THETA_LIMIT) -> list[float]:
     """``nu = J(eta)^-1 eta_dot`` on plain floats (same rows as :func:`J_inv`)."""
     phi, theta = eta[3], eta[4]

@@ -14,13 +14,14 @@ so ``F`` is everything in ``eta_ddot`` except the applied loads (shared/method.m
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from . import hydrodynamics as hd
 from .errors import ParameterError
-from .kinematics import THETA_LIMIT, J, J_dot, check_pitch, pose_rate
+from .kinematics import THETA_LIMIT, J, J_dot, check_pitch
 from .vehicles import VECTOR_FIELDS, Vehicle
 
 
@@ -53,10 +54,8 @@ class PlantModel:
         v = self.vehicle
         self.M = v.M
         self.M_inv = np.linalg.inv(self.M)
-        self._M_rows = [tuple(row) for row in self.M.tolist()]
-        self._M_inv_rows = [tuple(row) for row in self.M_inv.tolist()]
-        self._damping = (v.D_lin.tolist(), v.D_quad.tolist())
-        self._restoring = (float(v.W), float(v.B), v.r_g.tolist(), v.r_b.tolist())
+        self._forces = hd.force_constants(self.M, v.D_lin, v.D_quad, v.W, v.B, v.r_g, v.r_b)
+        self._M_inv_flat = tuple(self.M_inv.ravel().tolist())
 
     def disturbance(self, t: float) -> np.ndarray:
         """Applied disturbance ``k_d tau_d(t)`` (body frame, N and N m)."""
@@ -66,30 +65,56 @@ class PlantModel:
         k = self.disturbance_gain
         return (0.0,) * 6 if k == 0.0 else tuple(k * d for d in hd.paper_disturbance(t))
 
-    def _internal_forces(self, eta, nu) -> list[float]:
-        W, B, r_g, r_b = self._restoring
-        c = hd.coriolis_force(self._M_rows, nu)
-        d = hd.damping_force(*self._damping, nu)
-        g = hd.gvect(W, B, eta[4], eta[3], r_g, r_b)
-        k = self.uncertainty_gain
-        if k == 0.0:
-            return [ci + di + gi for ci, di, gi in zip(c, d, g)]
-        delta = hd.paper_uncertainty(nu)
-        return [ci + di + gi + k * ui for ci, di, gi, ui in zip(c, d, g, delta)]
+    def _internal_forces(self, eta, nu) -> tuple[float, ...]:
+        return hd.internal_forces(self._forces, eta[3], eta[4], nu, self.uncertainty_gain)
 
     def internal_forces(self, eta: np.ndarray, nu: np.ndarray) -> np.ndarray:
         """``C(nu) nu + D(nu) nu + k_u Delta(nu) + g(eta)`` (body frame)."""
         return np.array(self._internal_forces(np.asarray(eta, float).tolist(), np.asarray(nu, float).tolist()))
 
-    def _rhs(self, t: float, x: list[float], tau) -> list[float]:
-        eta, nu = x[:6], x[6:]
-        f = [ti + di - fi for ti, di, fi in zip(tau, self._disturbance(t), self._internal_forces(eta, nu))]
-        nu_dot = [m0 * f[0] + m1 * f[1] + m2 * f[2] + m3 * f[3] + m4 * f[4] + m5 * f[5] for m0, m1, m2, m3, m4, m5 in self._M_inv_rows]
-        return pose_rate(eta, nu, self.theta_limit) + nu_dot
+    def _rhs(self, eta, nu, loads) -> list[float]:
+        """``[eta_dot, nu_dot]`` (12 floats) for the applied ``loads = tau + k_d tau_d(t)``.
+
+        ``eta_dot = J(eta) nu`` (the entries of :func:`~auh_formation.kinematics.J`) and
+        ``nu_dot = M^-1 (loads - forces)`` are written out on plain floats (the sums of a
+        row-by-row product, in order): on 6-vectors that is several times faster than numpy
+        calls, comprehensions or helper calls, and this runs four times per RK4 step.
+        """
+        l1, l2, l3, l4, l5, l6 = loads
+        c1, c2, c3, c4, c5, c6 = hd.internal_forces(self._forces, eta[3], eta[4], nu, self.uncertainty_gain)
+        f1, f2, f3, f4, f5, f6 = l1 - c1, l2 - c2, l3 - c3, l4 - c4, l5 - c5, l6 - c6
+        (n00, n01, n02, n03, n04, n05, n10, n11, n12, n13, n14, n15, n20, n21, n22, n23, n24, n25,
+         n30, n31, n32, n33, n34, n35, n40, n41, n42, n43, n44, n45, n50, n51, n52, n53, n54, n55) = self._M_inv_flat
+        phi, theta, psi = eta[3], eta[4], eta[5]
+        check_pitch(theta, self.theta_limit)
+        cphi, sphi = math.cos(phi), math.sin(phi)
+        cth, sth, tth = math.cos(theta), math.sin(theta), math.tan(theta)
+        cpsi, spsi = math.cos(psi), math.sin(psi)
+        u, v, w, p, q, r = nu
+        return (cpsi * cth * u + (-spsi * cphi + cpsi * sth * sphi) * v + (spsi * sphi + cpsi * cphi * sth) * w,
+                spsi * cth * u + (cpsi * cphi + sphi * sth * spsi) * v + (-cpsi * sphi + sth * spsi * cphi) * w,
+                -sth * u + cth * sphi * v + cth * cphi * w, p + sphi * tth * q + cphi * tth * r,
+                cphi * q + -sphi * r, sphi / cth * q + cphi / cth * r,
+                n00 * f1 + n01 * f2 + n02 * f3 + n03 * f4 + n04 * f5 + n05 * f6,
+                n10 * f1 + n11 * f2 + n12 * f3 + n13 * f4 + n14 * f5 + n15 * f6,
+                n20 * f1 + n21 * f2 + n22 * f3 + n23 * f4 + n24 * f5 + n25 * f6,
+                n30 * f1 + n31 * f2 + n32 * f3 + n33 * f4 + n34 * f5 + n35 * f6,
+                n40 * f1 + n41 * f2 + n42 * f3 + n43 * f4 + n44 * f5 + n45 * f6,
+                n50 * f1 + n51 * f2 + n52 * f3 + n53 * f4 + n54 * f5 + n55 * f6)
+
+    def _loads(self, t: float, tau) -> tuple[float, ...]:
+        """``tau + k_d tau_d(t)`` as floats."""
+        k = self.disturbance_gain
+        t1, t2, t3, t4, t5, t6 = tau
+        if k == 0.0:
+            return t1 + 0.0, t2 + 0.0, t3 + 0.0, t4 + 0.0, t5 + 0.0, t6 + 0.0
+        d1, d2, d3, d4, d5, d6 = hd.paper_disturbance(t)
+        return t1 + k * d1, t2 + k * d2, t3 + k * d3, t4 + k * d4, t5 + k * d5, t6 + k * d6
 
     def rhs(self, t: float, x: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """State derivative ``[eta_dot, nu_dot]`` for the applied load ``tau`` (+ tau_ext)."""
-        return np.array(self._rhs(t, np.asarray(x, float).tolist(), np.asarray(tau, float).tolist()))
+        x = np.asarray(x, float).tolist()
+        return np.array(self._rhs(x[:6], x[6:], self._loads(t, np.asarray(tau, float).tolist())))
 
     def lumped_uncertainty(self, eta: np.ndarray, nu: np.ndarray) -> np.ndarray:
         """``F`` of paper eq. 3 in the earth frame (m/s^2, rad/s^2)."""
@@ -105,21 +130,42 @@ class PlantModel:
         """
         dt = h / substeps
         half = 0.5 * dt
-        xs = np.asarray(x, float).tolist()
+        sixth = dt / 6.0
         tau = np.asarray(tau, float).tolist()
-        rhs = self._rhs
+        x1, x2, x3, x4, x5, x6, x7, x8, x9, x10, x11, x12 = np.asarray(x, float).tolist()
+        rhs, loads = self._rhs, self._loads
+        # The stages are written out on 12 named floats: a comprehension per stage would cost
+        # as much as a right-hand side. The two mid-point stages share one disturbance.
         for k in range(substeps):
             tk = t + k * dt
-            k1 = rhs(tk, xs, tau)
-            k2 = rhs(tk + half, [a + half * b for a, b in zip(xs, k1)], tau)
-            k3 = rhs(tk + half, [a + half * b for a, b in zip(xs, k2)], tau)
-            k4 = rhs(tk + dt, [a + dt * b for a, b in zip(xs, k3)], tau)
-            xs = [a + dt / 6.0 * (b1 + 2.0 * (b2 + b3) + b4) for a, b1, b2, b3, b4 in zip(xs, k1, k2, k3, k4)]
-        out = np.array(xs)
-        if not np.all(np.isfinite(out)):
-            raise FloatingPointError(f"plant state is not finite at t = {t + h:.6g} s: {out}")
-        check_pitch(out[4], self.theta_limit)
-        return out
+            mid = loads(tk + half, tau)
+            a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11, a12 = rhs(
+                (x1, x2, x3, x4, x5, x6), (x7, x8, x9, x10, x11, x12), loads(tk, tau))
+            b1, b2, b3, b4, b5, b6, b7, b8, b9, b10, b11, b12 = rhs(
+                (x1 + half * a1, x2 + half * a2, x3 + half * a3, x4 + half * a4, x5 + half * a5, x6 + half * a6),
+                (x7 + half * a7, x8 + half * a8, x9 + half * a9, x10 + half * a10, x11 + half * a11,
+                 x12 + half * a12), mid)
+            c1, c2, c3, c4, c5, c6, c7, c8, c9, c10, c11, c12 = rhs(
+                (x1 + half * b1, x2 + half * b2, x3 + half * b3, x4 + half * b4, x5 + half * b5, x6 + half * b6),
+                (x7 + half * b7, x8 + half * b8, x9 + half * b9, x10 + half * b10, x11 + half * b11,
+                 x12 + half * b12), mid)
+            d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12 = rhs(
+                (x1 + dt * c1, x2 + dt * c2, x3 + dt * c3, x4 + dt * c4, x5 + dt * c5, x6 + dt * c6),
+                (x7 + dt * c7, x8 + dt * c8, x9 + dt * c9, x10 + dt * c10, x11 + dt * c11, x12 + dt * c12),
+                loads(tk + dt, tau))
+            x1, x2, x3 = x1 + sixth * (a1 + 2.0 * (b1 + c1) + d1), x2 + sixth * (a2 + 2.0 * (b2 + c2) + d2), \
+                x3 + sixth * (a3 + 2.0 * (b3 + c3) + d3)
+            x4, x5, x6 = x4 + sixth * (a4 + 2.0 * (b4 + c4) + d4), x5 + sixth * (a5 + 2.0 * (b5 + c5) + d5), \
+                x6 + sixth * (a6 + 2.0 * (b6 + c6) + d6)
+            x7, x8, x9 = x7 + sixth * (a7 + 2.0 * (b7 + c7) + d7), x8 + sixth * (a8 + 2.0 * (b8 + c8) + d8), \
+                x9 + sixth * (a9 + 2.0 * (b9 + c9) + d9)
+            x10, x11, x12 = x10 + sixth * (a10 + 2.0 * (b10 + c10) + d10), \
+                x11 + sixth * (a11 + 2.0 * (b11 + c11) + d11), x12 + sixth * (a12 + 2.0 * (b12 + c12) + d12)
+        xs = [x1, x2, x3, x4, x5, x6, x7, x8, x9, x10, x11, x12]
+        if not math.isfinite(sum(xs)) and not all(map(math.isfinite, xs)):  # (a sum of finite values can overflow)
+            raise FloatingPointError(f"plant state is not finite at t = {t + h:.6g} s: {np.array(xs)}")
+        check_pitch(x5, self.theta_limit)
+        return np.array(xs)
 
 
 def plant_from_parameters(p) -> tuple[PlantModel, np.ndarray, int]:

@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
+from reference_core import paper_uncertainty
 from reference_model import ReferencePlant
 from scipy.integrate import solve_ivp
 
@@ -32,7 +33,8 @@ def test_coriolis_does_no_work(name):
         C = hd.m2c(M, nu)
         assert_allclose(C, -C.T, atol=1e-12)  # skew-symmetric parametrisation
         assert abs(nu @ C @ nu) < 1e-9 * (1 + np.abs(M).max() * nu @ nu)
-        assert_allclose(hd.coriolis_force(M.tolist(), nu), C @ nu, atol=1e-10)
+        coriolis_only = hd.force_constants(M, np.zeros(6), np.zeros(6), 0.0, 0.0, np.zeros(3), np.zeros(3))
+        assert_allclose(hd.internal_forces(coriolis_only, 0.3, -0.2, nu, 0.0), C @ nu, atol=1e-10)
 
 
 def test_rigid_body_mass_uses_the_parallel_axis_theorem():
@@ -60,7 +62,8 @@ def test_restoring_forces_are_the_gradient_of_the_potential(name):
             d = np.zeros(6)
             d[i] = 1e-6
             grad[i] = (ref.energy(np.r_[eta + d, np.zeros(6)]) - ref.energy(np.r_[eta - d, np.zeros(6)])) / 2e-6
-        g = hd.gvect(v.W, v.B, eta[4], eta[3], v.r_g, v.r_b)
+        constants = hd.force_constants(v.M, v.D_lin, v.D_quad, v.W, v.B, v.r_g, v.r_b)
+        g = hd.internal_forces(constants, eta[3], eta[4], np.zeros(6), 0.0)  # at rest: only g(eta)
         assert_allclose(g, J(eta).T @ grad, atol=1e-5 * max(1.0, v.W))
 
 
@@ -160,7 +163,7 @@ def test_uncertainty_and_disturbance_are_switchable_and_scalable():
     nu = np.array([0.5, 0.4, 0.3, 0.2, 0.1, 0.3])
     base = PlantModel(v, uncertainty_gain=0.0).internal_forces(np.zeros(6), nu)
     double = PlantModel(v, uncertainty_gain=2.0).internal_forces(np.zeros(6), nu)
-    assert_allclose(double - base, 2.0 * np.array(hd.paper_uncertainty(nu)))
+    assert_allclose(double - base, 2.0 * np.array(paper_uncertainty(nu)))
     assert_allclose(PlantModel(v, disturbance_gain=0.5).disturbance(4.0), 0.5 * np.array(hd.paper_disturbance(4.0)))
     assert not PlantModel(v, disturbance_gain=0.0).disturbance(4.0).any()
 

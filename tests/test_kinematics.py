@@ -16,8 +16,9 @@ from auh_formation.kinematics import (
     Tzyx,
     body_rate,
     check_pitch,
-    pose_rate,
 )
+from auh_formation.plant import PlantModel
+from auh_formation.vehicles import vehicle
 
 ANGLES = [
     (0.0, 0.0, 0.0),
@@ -46,7 +47,8 @@ def test_J_times_inverse_is_identity(phi, theta, psi):
 def test_scalar_forms_match_matrices(phi, theta, psi):
     eta = np.array([1.0, -2.0, 3.0, phi, theta, psi])
     nu = np.array([0.5, -0.3, 0.2, 0.1, -0.05, 0.2])
-    assert_allclose(pose_rate(eta, nu), J(eta) @ nu, atol=1e-14)
+    # the plant's right-hand side writes eta_dot = J(eta) nu out on floats
+    assert_allclose(PlantModel(vehicle()).rhs(0.0, np.r_[eta, nu], np.zeros(6))[:6], J(eta) @ nu, atol=1e-14)
     assert_allclose(body_rate(eta, nu), J_inv(eta) @ nu, atol=1e-12)
 
 

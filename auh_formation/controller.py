@@ -30,8 +30,8 @@ import numpy as np
 from . import observers as obs
 from .errors import ExperienceError, FunnelError, ParameterError
 from .kinematics import body_rate
-from .learning import Experience, WindowAverage, weight_rate
-from .performance import ExponentialPerformance, FiniteTimePerformance, error_transform
+from .learning import Experience, WindowAverage, weight_euler_factors, weight_step
+from .performance import ExponentialPerformance, FiniteTimePerformance, transform
 from .rbf import NetworkShape, RBFNetwork
 from .vehicles import vehicle
 
@@ -179,6 +179,25 @@ PARAMETER_INFO: dict[str, tuple] = {
 VECTORS = ("eta_star", "K1", "K2", "L1", "L2", "l", "beta_0", "beta_inf", "Gamma", "leakage", "gamma", "x2_hat0")
 
 
+def _floats(values) -> list[float]:
+    """A 6-vector (array, list or tuple) as a sequence of Python floats."""
+    return values.tolist() if isinstance(values, np.ndarray) else [float(v) for v in values]
+
+
+def _alpha_observer_rates(vt1, vt2, alpha, s1: float, s2: float, s3: float):
+    """:func:`~auh_formation.observers.alpha_observer_rhs` (eq. 26) on lists of floats.
+
+    The same operations per DOF, with the two ``sig`` powers of all six DOFs in one numpy
+    call: numpy's SIMD ``pow`` may differ from ``math``'s in the last bit, and this
+    observer's ``|m|^(1 - 2/s3)`` amplifies such differences.
+    """
+    m = [a - al for a, al in zip(vt1, alpha)]
+    am = [abs(x) for x in m]
+    powers = np.power(am + am, [1.0 - 1.0 / s3] * 6 + [1.0 - 2.0 / s3] * 6).tolist()
+    return ([b - s1 * math.copysign(pw, x) for b, pw, x in zip(vt2, powers, m)],
+            [-s2 * math.copysign(pw, x) for pw, x in zip(powers[6:], m)])
+
+
 def _positive(name: str, value: np.ndarray) -> None:
     if np.any(~(value > 0.0)):
         i = int(np.flatnonzero(~(value > 0.0))[0])
@@ -222,25 +241,36 @@ class FormationController:
         self.window = WindowAverage(p.t_a, p.t_b, (6, q))
         self.mode = {"off": MODE_OFF, "experience": MODE_EXPERIENCE}.get(p.learning, MODE_ADAPTIVE)
         self.switch_time = math.nan
-        self.x1_hat = np.zeros(6)
-        self.x2_hat = p.x2_hat0.copy()
-        self.x3_hat = np.zeros(6)
-        self.vt1 = np.zeros(6)
-        self.vt2 = np.zeros(6)
-        self.xi = np.zeros(6)
+        # The 6-vector maths runs per DOF on plain floats (issue 12: numpy's per-call cost
+        # dominates on 6 elements); the (6, q) weight maths stays in numpy, in preallocated
+        # buffers. The states and diagnostics are lists; the properties below give arrays.
+        self._dof = list(zip(*(getattr(p, name).tolist() for name in ("eta_star", "K1", "K2", "L1", "L2", "l"))))
+        self._x1, self._x2, self._x3 = [0.0] * 6, p.x2_hat0.tolist(), [0.0] * 6
+        self._vt1, self._vt2, self._xi = [0.0] * 6, [0.0] * 6, [0.0] * 6
         self.violations = 0
-        # diagnostics of the last evaluation
-        self.e1 = np.zeros(6)
-        self.z1 = np.zeros(6)
-        self.z2 = np.zeros(6)
-        self.beta = np.zeros(6)
-        self.d_hat = np.zeros(6)
-        self.F_hat = np.zeros(6)
+        self._e1 = self._z1 = self._z2 = self._beta = self._d_hat = self._F_hat = [0.0] * 6
+        self._violated = [False] * 6
+        self.funnel_violated = False  # any DOF of the last evaluation outside the funnel
         self.tau = np.zeros(6)
-        self.violated = np.zeros(6, dtype=bool)
         self._S = np.zeros(q)
-        self._v = np.zeros(6)
-        self._alpha = np.zeros(6)
+        self._v = self._alpha = self._y = [0.0] * 6
+        self._scratch = np.zeros((6, q))  # for weight_step
+        self._factors_key, self._factors = None, None
+
+    # -- states and diagnostics as arrays ---------------------------------------------
+    x1_hat = property(lambda self: np.array(self._x1), lambda self, v: setattr(self, "_x1", _floats(v)))
+    x2_hat = property(lambda self: np.array(self._x2), lambda self, v: setattr(self, "_x2", _floats(v)))
+    x3_hat = property(lambda self: np.array(self._x3), lambda self, v: setattr(self, "_x3", _floats(v)))
+    vt1 = property(lambda self: np.array(self._vt1), lambda self, v: setattr(self, "_vt1", _floats(v)))
+    vt2 = property(lambda self: np.array(self._vt2), lambda self, v: setattr(self, "_vt2", _floats(v)))
+    xi = property(lambda self: np.array(self._xi), lambda self, v: setattr(self, "_xi", _floats(v)))
+    e1 = property(lambda self: np.array(self._e1), doc="tracking error of the last evaluation (m, rad)")
+    z1 = property(lambda self: np.array(self._z1), doc="transformed error atanh(e1 / beta)")
+    z2 = property(lambda self: np.array(self._z2), doc="virtual-control error x2_hat - alpha")
+    beta = property(lambda self: np.array(self._beta), doc="funnel width (m, rad)")
+    d_hat = property(lambda self: np.array(self._d_hat), doc="disturbance estimate")
+    F_hat = property(lambda self: np.array(self._F_hat), doc="NN estimate W' S(x)")
+    violated = property(lambda self: np.array(self._violated, dtype=bool), doc="|e1| >= beta, per DOF")
 
     @property
     def weights(self) -> np.ndarray:
@@ -253,8 +283,8 @@ class FormationController:
         Raises :class:`FunnelError` if the initial error is not strictly inside the funnel.
         """
         y = np.asarray(y, dtype=float)
-        self.x1_hat = y.copy()
-        self.x2_hat = self.params.x2_hat0.copy()
+        self._x1 = y.tolist()
+        self._x2 = self.params.x2_hat0.tolist()
         beta, _ = self.performance(t0)
         e1 = y - (np.asarray(eta_d, float) + self.params.eta_star)
         outside = np.flatnonzero(~(np.abs(e1) < beta))
@@ -265,68 +295,95 @@ class FormationController:
                 f"funnel |e1| < beta_0[{j + 1}] = {beta[j]:.6g}; start the vehicle closer to its slot or raise beta_0"
             )
         self._evaluate(t0, y, eta_d, eta_d_dot)
-        self.vt1 = self._alpha.copy()
-        self.vt2[:] = 0.0
-        self.xi = -self.params.l * self.z2  # so that d_hat(t0) = 0
+        self._vt1 = list(self._alpha)
+        self._vt2 = [0.0] * 6
+        self._xi = [-d[5] * z2 for d, z2 in zip(self._dof, self._z2)]  # so that d_hat(t0) = 0
         return self._evaluate(t0, y, eta_d, eta_d_dot)
 
     def _evaluate(self, t, y, eta_d, eta_d_dot) -> np.ndarray:
         """Steps 1-5: the control law at ``t`` from the current states and inputs."""
         p = self.params
-        beta, beta_dot = self.performance(t)
-        e1 = y - (eta_d + p.eta_star)
-        tr = error_transform(e1, beta, beta_dot, p.ratio_limit)
-        alpha = eta_d_dot + (-p.K1 * tr.z1 + tr.theta * tr.e1) / tr.chi
-        z2 = self.x2_hat - alpha
         if self.mode == MODE_OFF:
-            F_hat = np.zeros(6)
+            F_hat = [0.0] * 6
         else:
-            self._S = self.network.basis(self.network.select_input(y, self.x2_hat, eta_d_dot))
-            F_hat = self.weights @ self._S
-        if p.observer == "nnso":
-            d_hat = obs.do_output(self.xi, z2, p.l)
-        else:
-            d_hat = self.x3_hat - F_hat
-        v = -p.K2 * z2 - tr.chi * tr.z1 + self.vt2 - F_hat - d_hat
-        self.tau = self.M @ np.array(body_rate(y, v))  # tau = J1^-1 v = M J^-1 v
-        self.e1, self.z1, self.z2, self.beta = e1, tr.z1, z2, beta
-        self.d_hat, self.F_hat, self.violated = d_hat, F_hat, tr.violated
-        self._v, self._alpha = v, alpha
+            x = self.network.select_input(y, self._x2, eta_d_dot)
+            self._S = self.network.basis(x)
+            F_hat = (self.weights @ self._S).tolist()
+        y, eta_d, eta_d_dot = _floats(y), _floats(eta_d), _floats(eta_d_dot)
+        beta, beta_dot = self.performance.at(t)
+        nnso, x2_hat, vt2 = p.observer == "nnso", self._x2, self._vt2
+        estimate = self._xi if nnso else self._x3  # DO state xi (eq. 29) or ESO state x3_hat
+        e1s = [yj - (dj + d[0]) for yj, dj, d in zip(y, eta_d, self._dof)]
+        z1s, chis, thetas, e1_used, violated = transform(e1s, beta, beta_dot, p.ratio_limit)
+        rows = []
+        for j, (_, K1, K2, _, _, l) in enumerate(self._dof):
+            z1, chi = z1s[j], chis[j]
+            alpha = eta_d_dot[j] + (-K1 * z1 + thetas[j] * e1_used[j]) / chi  # eq. 24
+            z2 = x2_hat[j] - alpha
+            d_hat = obs.do_output(estimate[j], z2, l) if nnso else estimate[j] - F_hat[j]
+            rows.append((z2, d_hat, -K2 * z2 - chi * z1 + vt2[j] - F_hat[j] - d_hat, alpha))  # v: eq. 32/37
+        z2s, d_hats, vs, alphas = zip(*rows)
+        self.tau = self.M @ np.array(body_rate(y, vs))  # tau = J1^-1 v = M J^-1 v
+        self._e1, self._z1, self._z2, self._beta = e1s, z1s, z2s, beta
+        self._d_hat, self._F_hat, self._violated = d_hats, F_hat, violated
+        self.funnel_violated = True in violated
+        self._v, self._alpha, self._y = vs, alphas, y
         return self.tau
 
     def step(self, t: float, h: float, y, eta_d, eta_d_dot, neighbour_sum=None, degree: float = 0.0) -> np.ndarray:
         """Compute ``tau(t)`` from the inputs at ``t``, then advance every state to ``t + h``."""
         p = self.params
         tau = self._evaluate(t, y, eta_d, eta_d_dot)
-        if not np.all(np.isfinite(tau)):  # before any state moves: the step is not taken
+        if not all(map(math.isfinite, tau.tolist())):  # before any state moves: the step is not taken
             raise FloatingPointError(f"tau is not finite at t = {t:.6g} s (inputs eta = {y}, eta_d = {eta_d})")
-        if self.violated.any():
+        if self.funnel_violated:
             self.violations += 1
-        v, z2, F_hat, d_hat = self._v, self.z2, self.F_hat, self.d_hat
-        if p.observer == "nnso":
-            dx1, dx2 = obs.nnso_rhs(self.x1_hat, self.x2_hat, y, v, d_hat, F_hat, p.L1, p.L2)
-            self.xi = self.xi + h * obs.do_rhs(self.xi, v, self.vt2, F_hat, z2, p.l)
-        else:
-            dx1, dx2, dx3 = obs.eso_rhs(self.x1_hat, self.x2_hat, self.x3_hat, y, v, p.eso_bandwidth)
-            self.x3_hat = self.x3_hat + h * dx3
-        self.x1_hat = self.x1_hat + h * dx1
-        self.x2_hat = self.x2_hat + h * dx2
-        dt = h / p.alpha_substeps
-        vt1, vt2 = self.vt1, self.vt2
-        for _ in range(p.alpha_substeps):
-            d1, d2 = obs.alpha_observer_rhs(vt1, vt2, self._alpha, p.s1, p.s2, p.s3)
-            vt1, vt2 = vt1 + dt * d1, vt2 + dt * d2
-        self.vt1, self.vt2 = vt1, vt2
+        self._advance_observers(h, self._y)  # the measurement as floats, from _evaluate
         if self.mode == MODE_ADAPTIVE:
             if p.learning == "learn_then_experience":
                 self.window.add(t, h, self.W_hat)
-            signal = z2 if p.learning_signal == "z2" else d_hat
-            self.W_hat += h * weight_rate(self.W_hat, self._S, signal, p.Gamma, p.leakage, p.gamma, neighbour_sum, degree)
+            self._update_weights(h, self._z2 if p.learning_signal == "z2" else self._d_hat, neighbour_sum, degree)
             if p.learning == "learn_then_experience" and t + h >= p.t_b - 1e-9 * h:
                 self.W_bar = self.window.mean()
                 self.mode = MODE_EXPERIENCE
                 self.switch_time = t + h
         return tau
+
+    def _advance_observers(self, h: float, y: list[float]) -> None:
+        """Step 6: explicit Euler over ``h`` of the state, disturbance and ``alpha_dot`` observers."""
+        p = self.params
+        v, z2, F_hat, d_hat, vt2, alpha = self._v, self._z2, self._F_hat, self._d_hat, self._vt2, self._alpha
+        x1, x2, xi, x3 = self._x1, self._x2, self._xi, self._x3
+        nnso, w0, s1, s2, s3, n = p.observer == "nnso", p.eso_bandwidth, p.s1, p.s2, p.s3, p.alpha_substeps
+        dt = h / n
+        new = []  # per DOF: x1_hat, x2_hat, xi or x3_hat at t + h
+        for j, (_, _, _, L1, L2, l) in enumerate(self._dof):
+            if nnso:
+                dx1, dx2 = obs.nnso_rhs(x1[j], x2[j], y[j], v[j], d_hat[j], F_hat[j], L1, L2)
+                estimate = xi[j] + h * obs.do_rhs(xi[j], v[j], vt2[j], F_hat[j], z2[j], l)
+            else:
+                dx1, dx2, dx3 = obs.eso_rhs(x1[j], x2[j], x3[j], y[j], v[j], w0)
+                estimate = x3[j] + h * dx3
+            new.append((x1[j] + h * dx1, x2[j] + h * dx2, estimate))
+        self._x1, self._x2, estimates = (list(c) for c in zip(*new))
+        if nnso:
+            self._xi = estimates
+        else:
+            self._x3 = estimates
+        vt1 = self._vt1
+        for _ in range(n):
+            d1, d2 = _alpha_observer_rates(vt1, vt2, alpha, s1, s2, s3)
+            vt1 = [a + dt * r for a, r in zip(vt1, d1)]
+            vt2 = [b + dt * r for b, r in zip(vt2, d2)]
+        self._vt1, self._vt2 = vt1, vt2
+
+    def _update_weights(self, h: float, signal: list[float], neighbour_sum, degree: float) -> None:
+        """``W_hat += h W_hat_dot`` (eq. 31), in place, through a preallocated scratch."""
+        p = self.params
+        if self._factors_key != (h, degree):  # they change only with the step size and the degree
+            self._factors_key = (h, degree)
+            self._factors = weight_euler_factors(h, p.Gamma, p.leakage, p.gamma, degree)
+        weight_step(self.W_hat, h, self._S, np.array(signal), p.Gamma, self._factors, neighbour_sum, degree, self._scratch)
 
     def experience(self, source: str = "") -> Experience:
         """The learned ``W_bar`` with its network shape and window."""

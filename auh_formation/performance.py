@@ -49,6 +49,8 @@ class FiniteTimePerformance:
         _check_funnel_bounds(b0, binf)
         a = 1.0 - self.k2
         object.__setattr__(self, "_atan0", np.arctan((b0 - binf) ** a))
+        object.__setattr__(self, "_final", (binf.tolist(), [0.0] * binf.size))  # t >= t_f, for at()
+        object.__setattr__(self, "_minus_k1", -self.k1)
 
     @property
     def k1(self) -> np.ndarray:
@@ -56,12 +58,21 @@ class FiniteTimePerformance:
 
     def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """``(beta(t), beta_dot(t))``."""
+        beta, beta_dot = self.at(t)
+        return np.array(beta), np.array(beta_dot)
+
+    def at(self, t: float) -> tuple[list[float], list[float]]:
+        """``(beta(t), beta_dot(t))`` as lists of floats (for ``t >= t_f`` shared: do not modify).
+
+        numpy for the transcendental functions (its SIMD ``tan`` and ``pow`` may differ from
+        ``math``'s in the last bit, and the controller must not change its rounding).
+        """
         if t >= self.t_f:
-            return self.beta_inf.copy(), np.zeros_like(self.beta_inf)
+            return self._final
         a = 1.0 - self.k2
         e = np.tan(self._atan0 * (1.0 - max(t, 0.0) / self.t_f)) ** (1.0 / a)
-        beta_dot = -self.k1 * (e ** (2.0 - self.k2) + e**self.k2)
-        return self.beta_inf + e, beta_dot
+        beta_dot = self._minus_k1 * (e ** (2.0 - self.k2) + e**self.k2)
+        return (self.beta_inf + e).tolist(), beta_dot.tolist()
 
     def rhs(self, beta: np.ndarray) -> np.ndarray:
         """Right-hand side of eq. 7 for ``t <= t_f`` (used to check the closed form)."""
@@ -85,8 +96,14 @@ class ExponentialPerformance:
         _check_funnel_bounds(self.beta_0, self.beta_inf)
 
     def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        decay = (self.beta_0 - self.beta_inf) * math.exp(-self.rate * max(t, 0.0))
-        return self.beta_inf + decay, -self.rate * decay
+        beta, beta_dot = self.at(t)
+        return np.array(beta), np.array(beta_dot)
+
+    def at(self, t: float) -> tuple[list[float], list[float]]:
+        """``(beta(t), beta_dot(t))`` as lists of floats."""
+        g = math.exp(-self.rate * max(t, 0.0))
+        decay = [(b0 - binf) * g for b0, binf in zip(self.beta_0.tolist(), self.beta_inf.tolist())]
+        return [binf + d for binf, d in zip(self.beta_inf.tolist(), decay)], [-self.rate * d for d in decay]
 
 
 def _check_funnel_bounds(beta_0: np.ndarray, beta_inf: np.ndarray) -> None:
@@ -111,16 +128,28 @@ class Transformed:
     violated: np.ndarray  # |e1| >= beta
 
 
+def transform(e1: list[float], beta: list[float], beta_dot: list[float], ratio_limit: float):
+    """:func:`error_transform` on floats: ``(z1, chi, theta, e1_used, violated)``, each a sequence of floats.
+
+    Plain floats per DOF (numpy's per-call cost dominates on 6 elements), except one
+    ``np.arctanh`` (numpy's SIMD ``atanh`` may differ from ``math.atanh`` in the last bit).
+    """
+    rows = []
+    for e, b, bd in zip(e1, beta, beta_dot):
+        ratio = e / b
+        r = min(max(ratio, -ratio_limit), ratio_limit)
+        chi = 1.0 / (b * (1.0 - r * r))  # = beta / (beta^2 - e1^2)
+        rows.append((r, chi, (bd / b) * chi, r * b, abs(ratio) >= 1.0))
+    r, chi, theta, e1_used, violated = zip(*rows)
+    return np.arctanh(r).tolist(), chi, theta, e1_used, violated
+
+
 def error_transform(e1: np.ndarray, beta: np.ndarray, beta_dot: np.ndarray, ratio_limit: float) -> Transformed:
     """``z1 = atanh(e1 / beta)`` with ``Y = diag(chi)``, ``Theta = diag(theta)`` (eq. 16, 21).
 
     Outside the funnel (``|e1| >= beta``) the transformation is undefined; the ratio
     ``e1 / beta`` is then saturated at ``+-ratio_limit`` (< 1), so every output stays
-    finite, and ``violated`` flags the DOF.
+    finite, and ``violated`` flags the DOF. Arrays in and out; :func:`transform` does the work.
     """
-    ratio = e1 / beta
-    violated = np.abs(ratio) >= 1.0
-    r = np.clip(ratio, -ratio_limit, ratio_limit)
-    one_minus = 1.0 - r * r
-    chi = 1.0 / (beta * one_minus)  # = beta / (beta^2 - e1^2)
-    return Transformed(np.arctanh(r), chi, (beta_dot / beta) * chi, r * beta, violated)
+    z1, chi, theta, e1_used, violated = transform(*(np.ravel(v).tolist() for v in (e1, beta, beta_dot)), ratio_limit)
+    return Transformed(np.array(z1), np.array(chi), np.array(theta), np.array(e1_used), np.array(violated, dtype=bool))

@@ -124,13 +124,15 @@ class RBFNetwork:
         # For the diagonal layout |x - c_k 1|^2 = |x|^2 - 2 c_k sum(x) + d c_k^2: O(q), not O(q d).
         self._c = self.centres[:, 0].copy() if shape.layout == "diagonal" else None
         self._d_c2 = shape.input_size * self._c**2 if self._c is not None else None
+        self._r2 = np.empty(shape.q)  # scratch of basis()
 
     def select_input(self, x1: np.ndarray, x2_hat: np.ndarray, eta_r_dot: np.ndarray) -> np.ndarray:
         """The network input named by the shape's ``nn_input``.
 
         ``x1`` is the measured pose, ``x2_hat`` the estimated velocity and ``eta_r_dot``
         the reference velocity (exogenous: an input of the network that does not feed
-        back through the observer).
+        back through the observer); arrays or lists of floats (a whole source is returned
+        as given, :meth:`basis` takes both).
         """
         source, components = INPUT_COMPONENTS[self.shape.nn_input]
         if source == "nu_hat":
@@ -141,14 +143,19 @@ class RBFNetwork:
             x = eta_r_dot
         else:
             x = x2_hat
-        return x if components is None else x[components]
+        return x if components is None else np.asarray(x)[components]
 
     def basis(self, x: np.ndarray) -> np.ndarray:
         """``S(x)``, shape ``(q,)``."""
         if self._c is not None:
-            r2 = (float(x @ x) - 2.0 * float(x.sum()) * self._c) + self._d_c2
+            # |x|^2 and sum(x) as plain float sums (numpy's per-call cost dominates on 6
+            # elements), then in place: exp(-(|x|^2 - 2 c_k sum(x) + d c_k^2) / width^2)
+            xs = x.tolist() if isinstance(x, np.ndarray) else [float(v) for v in x]
+            r2 = np.multiply(self._c, 2.0 * sum(xs), out=self._r2)
+            np.subtract(sum([v * v for v in xs]), r2, out=r2)
+            r2 += self._d_c2
         else:
             diff = self.centres - x
             r2 = np.einsum("ij,ij->i", diff, diff)
-        return np.exp(-self._inv_w2 * r2)
-
+        r2 *= -self._inv_w2
+        return np.exp(r2)

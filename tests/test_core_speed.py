@@ -66,3 +66,83 @@ def test_plant_open_loop_trajectory_equals_the_previous_formulation():
         tau = np.array([200.0 * np.sin(0.01 * k), -50.0, 30.0 * np.cos(0.02 * k), 5.0, -3.0, 8.0])
         x_new, x_old = new.step(k * H, x_new, tau, H), old.step(k * H, x_old, tau, H)
     assert_array_equal(x_new, x_old)
+
+
+# -- the controller: per-DOF floats, regrouped Euler weight step (rounding changes) ----
+from reference_core import ReferenceController  # noqa: E402
+
+from auh_formation.learning import weight_euler_factors, weight_rate, weight_step  # noqa: E402
+from auh_formation.rbf import NetworkShape  # noqa: E402
+
+RTOL = 1e-12  # relative to the largest magnitude of each compared vector (issue 12)
+
+
+def assert_close_to(new, old, what):
+    """``|new - old| <= RTOL max|old|`` elementwise (a vector's own scale, so near-zero entries count too)."""
+    old = np.asarray(old, float)
+    np.testing.assert_allclose(new, old, rtol=0, atol=RTOL * max(np.abs(old).max(), 1e-300), err_msg=what)
+
+
+def two_loops(params, steps, degree=2.0):
+    """The new and the frozen controller in lockstep on the same plant trajectory (driven by the new one).
+
+    A neighbour sum that moves (a fraction of the weights themselves plus a drift) exercises
+    the consensus term. Yields both controllers after every step.
+    """
+    plant, leader = PlantModel(vehicle()), paper_orbit()
+    new, old = FormationController(params), ReferenceController(params)
+    x = np.r_[20.0, -29.0, 0.0, 0.0, 0.0, 0.0, np.zeros(6)]
+    eta_d, eta_d_dot, _ = leader(0.0)
+    assert_close_to(new.initialize(0.0, x[:6], eta_d, eta_d_dot), old.initialize(0.0, x[:6], eta_d, eta_d_dot), "tau0")
+    q = params.network.q
+    drift = np.linspace(-1e-3, 1e-3, 6 * q).reshape(6, q)
+    for k in range(steps):
+        t = k * H
+        eta_d, eta_d_dot, _ = leader(t)
+        nbr = 0.5 * old.W_hat + drift * np.sin(t)
+        tau_new = new.step(t, H, x[:6], eta_d, eta_d_dot, nbr.copy(), degree)
+        tau_old = old.step(t, H, x[:6], eta_d, eta_d_dot, nbr.copy(), degree)
+        yield t, new, old, tau_new, tau_old
+        x = plant.step(t, x, tau_new, H)
+
+
+OFFSET = np.array([0.0, 5.0, 0.0, 0.0, 0.0, 0.0])
+
+
+@pytest.mark.parametrize(
+    "label, changes, steps",
+    [
+        ("paper, FTPF active (t < t_f)", dict(), 400),
+        ("adaptive, composite learning", dict(learning="adaptive", learning_signal="d_hat", Gamma=np.full(6, 0.5)), 300),
+        ("ESO baseline, exponential PPC", dict(observer="eso", performance="ppc"), 300),
+        ("learning window closes", dict(t_a=0.5, t_b=2.0, alpha_substeps=3), 300),
+        ("lattice network on x2_hat_xy", dict(network=NetworkShape(q=49, nn_input="x2_hat_xy", layout="lattice",
+                                                                  width=1.0)), 300),
+        ("after t_f, nu_hat input", dict(t_f=2.0, beta_inf=np.full(6, 0.5), network=NetworkShape(q=60, nn_input="nu_hat")),
+         300),
+    ],
+)
+def test_controller_equals_the_previous_formulation_within_1e_12(label, changes, steps):
+    params = ControllerParameters(eta_star=OFFSET, **changes)
+    moved = 0.0
+    for t, new, old, tau_new, tau_old in two_loops(params, steps):
+        assert_close_to(tau_new, tau_old, f"{label}: tau at t = {t}")
+        for name in ("z1", "z2", "d_hat", "F_hat", "x2_hat", "vt1", "vt2", "beta"):
+            assert_close_to(getattr(new, name), getattr(old, name), f"{label}: {name} at t = {t}")
+        np.testing.assert_array_equal(new.violated, old.violated)
+        moved = max(moved, float(np.abs(new.W_hat).max()))
+    assert new.mode == old.mode and new.violations == old.violations
+    assert_close_to(new.W_hat, old.W_hat, f"{label}: W_hat")
+    assert_close_to(new.W_bar, old.W_bar, f"{label}: W_bar")
+    assert moved > 1e-6 or params.learning == "off"  # the weights really learned
+
+
+@pytest.mark.parametrize("degree", [0.0, 1.0, 3.0])
+def test_weight_step_is_the_euler_step_of_the_weight_rate(degree):
+    rng = np.random.default_rng(7)
+    W, S, z2, nbr = rng.normal(size=(6, 50)), rng.random(50), rng.normal(size=6), rng.normal(size=(6, 50))
+    Gamma, leak, gamma, h = rng.uniform(0.01, 1.0, 6), rng.uniform(0.0, 0.1, 6), rng.uniform(0.0, 0.5, 6), 0.01
+    expected = W + h * weight_rate(W, S, z2, Gamma, leak, gamma, nbr, degree)
+    got = weight_step(W.copy(), h, S, z2, Gamma, weight_euler_factors(h, Gamma, leak, gamma, degree), nbr, degree,
+                      np.empty((6, 50)))
+    assert_close_to(got, expected, f"degree {degree}")

@@ -22,6 +22,7 @@ step and held over it (zero-order hold).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -184,6 +185,14 @@ def _floats(values) -> list[float]:
     return values.tolist() if isinstance(values, np.ndarray) else [float(v) for v in values]
 
 
+@functools.lru_cache(maxsize=8)
+def _sig_exponents(s3: float) -> np.ndarray:
+    """The exponents ``1 - 1/s3`` (6 times) and ``1 - 2/s3`` (6 times) of eq. 26's two ``sig`` powers."""
+    out = np.array([1.0 - 1.0 / s3] * 6 + [1.0 - 2.0 / s3] * 6)
+    out.flags.writeable = False
+    return out
+
+
 def _alpha_observer_rates(vt1, vt2, alpha, s1: float, s2: float, s3: float):
     """:func:`~auh_formation.observers.alpha_observer_rhs` (eq. 26) on lists of floats.
 
@@ -193,7 +202,7 @@ def _alpha_observer_rates(vt1, vt2, alpha, s1: float, s2: float, s3: float):
     """
     m = [a - al for a, al in zip(vt1, alpha)]
     am = [abs(x) for x in m]
-    powers = np.power(am + am, [1.0 - 1.0 / s3] * 6 + [1.0 - 2.0 / s3] * 6).tolist()
+    powers = np.power(am + am, _sig_exponents(s3)).tolist()
     return ([b - s1 * math.copysign(pw, x) for b, pw, x in zip(vt2, powers, m)],
             [-s2 * math.copysign(pw, x) for pw, x in zip(powers[6:], m)])
 
@@ -255,7 +264,7 @@ class FormationController:
         self._S = np.zeros(q)
         self._v = self._alpha = self._y = [0.0] * 6
         self._scratch = np.zeros((6, q))  # for weight_step
-        self._factors_key, self._factors = None, None
+        self._factors_key, self._factors, self._h_Gamma = None, None, None  # of weight_step, per (h, degree)
 
     # -- states and diagnostics as arrays ---------------------------------------------
     x1_hat = property(lambda self: np.array(self._x1), lambda self, v: setattr(self, "_x1", _floats(v)))
@@ -383,7 +392,8 @@ class FormationController:
         if self._factors_key != (h, degree):  # they change only with the step size and the degree
             self._factors_key = (h, degree)
             self._factors = weight_euler_factors(h, p.Gamma, p.leakage, p.gamma, degree)
-        weight_step(self.W_hat, h, self._S, np.array(signal), p.Gamma, self._factors, neighbour_sum, degree, self._scratch)
+            self._h_Gamma = (h * p.Gamma).tolist()
+        weight_step(self.W_hat, h, self._S, signal, self._h_Gamma, self._factors, neighbour_sum, degree, self._scratch)
 
     def experience(self, source: str = "") -> Experience:
         """The learned ``W_bar`` with its network shape and window."""

@@ -81,16 +81,21 @@ def J(eta: np.ndarray, theta_limit: float = THETA_LIMIT) -> np.ndarray:
 
 
 def body_rate(eta, eta_dot, theta_limit: float = THETA_LIMIT) -> list[float]:
-    """``nu = J(eta)^-1 eta_dot`` on plain floats (same rows as :func:`J_inv`)."""
-    phi, theta = eta[3], eta[4]
+    """``nu = J(eta)^-1 eta_dot`` on plain floats (same entries as :func:`J_inv`: ``R'`` and ``T^-1``).
+
+    Written out instead of indexing :func:`_rzyx_rows` (the same products in the same order,
+    so the same floats): the controller calls it every step.
+    """
+    phi, theta, psi = eta[3], eta[4], eta[5]
     check_pitch(theta, theta_limit)
-    R = _rzyx_rows(phi, theta, eta[5])
     cphi, sphi = math.cos(phi), math.sin(phi)
     cth, sth = math.cos(theta), math.sin(theta)
+    cpsi, spsi = math.cos(psi), math.sin(psi)
     a, b, c, d, e, f = eta_dot
-    return [R[0][0] * a + R[1][0] * b + R[2][0] * c, R[0][1] * a + R[1][1] * b + R[2][1] * c,
-            R[0][2] * a + R[1][2] * b + R[2][2] * c, d - sth * f,
-            cphi * e + cth * sphi * f, -sphi * e + cth * cphi * f]
+    return [cpsi * cth * a + spsi * cth * b + -sth * c,
+            (-spsi * cphi + cpsi * sth * sphi) * a + (cpsi * cphi + sphi * sth * spsi) * b + cth * sphi * c,
+            (spsi * sphi + cpsi * cphi * sth) * a + (-cpsi * sphi + sth * spsi * cphi) * b + cth * cphi * c,
+            d - sth * f, cphi * e + cth * sphi * f, -sphi * e + cth * cphi * f]
 
 
 def J_inv(eta: np.ndarray, theta_limit: float = THETA_LIMIT) -> np.ndarray:

@@ -51,17 +51,18 @@ def weight_euler_factors(h, Gamma, leakage, gamma, degree):
     return (1.0 - h * (Gamma * leakage + gamma * degree))[:, None], (h * gamma)[:, None]
 
 
-def weight_step(W, h, S, z2, Gamma, factors, neighbour_sum, degree, scratch):
+def weight_step(W, h, S, z2, h_Gamma, factors, neighbour_sum, degree, scratch):
     """``W += h weight_rate(...)`` in place (explicit Euler of eq. 31), regrouped by operand.
 
     ``W (1 - h (Gamma sigma + gamma degree)) + (h Gamma z2) S' + h gamma neighbour_sum`` with
-    ``factors = weight_euler_factors(h, Gamma, leakage, gamma, degree)``: three passes over the
-    ``(6, q)`` weights instead of seven, into the preallocated ``scratch`` (same shape). Equal to
-    ``W + h weight_rate(...)`` up to rounding (tests/test_core_speed.py).
+    ``factors = weight_euler_factors(h, Gamma, leakage, gamma, degree)`` and ``h_Gamma = h Gamma``
+    (6 floats; ``z2`` 6 floats too): three passes over the ``(6, q)`` weights instead of seven,
+    into the preallocated ``scratch`` (same shape). Equal to ``W + h weight_rate(...)`` up to
+    rounding (tests/test_core_speed.py).
     """
     keep, h_gamma = factors
     W *= keep
-    W += np.multiply((h * (Gamma * z2))[:, None], S, out=scratch)
+    W += np.outer([a * z for a, z in zip(h_Gamma, z2)], S, out=scratch)
     if degree != 0.0:
         W += np.multiply(h_gamma, neighbour_sum, out=scratch)
     return W

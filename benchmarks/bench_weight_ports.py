@@ -6,7 +6,12 @@ Prints medians (and 10th-90th percentiles) of:
 * fmpy ``getReal``/``setReal`` and raw ``fmi2GetReal``/``fmi2SetReal`` of ``W_hat``/``W_sum``
   (6 x 200 = 1,200 values) on the controller FMU, with the slave's bulk override, and on a
   variant built without it (pythonfmu's per-variable default), for the ratio;
-* ``fmi2DoStep`` of the controller FMU and ``FormationController.step`` called directly.
+* ``fmi2DoStep`` of the controller FMU and ``FormationController.step`` called directly;
+* the per-step weight exchange of one controller both ways: the Real ports (raw
+  ``fmi2GetReal`` of ``W_hat`` + raw ``fmi2SetReal`` of ``W_sum``, as the orchestrator does) and
+  the pointer path (``W_hat.base.*``/``W_sum.base.*``, ASAM OSMP's binary variable, through
+  ``orchestrator.slave.BinaryBlock``: one ``fmi2GetInteger`` of 3 values and an in-place copy
+  into the master's buffer), with the ratio.
 """
 
 from __future__ import annotations
@@ -24,7 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from orchestrator.build import FMUS, FmuSpec, build_all, build_fmu  # noqa: E402
-from orchestrator.slave import Slave, unpack  # noqa: E402
+from orchestrator.slave import BinaryBlock, Slave, unpack  # noqa: E402
 
 
 def timed(fn, repeat):
@@ -55,6 +60,33 @@ def controller_slave(fmu: Path) -> Slave:
     slave.block([f"eta_d[{i}]" for i in range(1, 7)]).set(0.0, np.array([20.0, -30.0, 0, 0, 0, 0]))
     slave.exit_initialization(0.0)
     return slave
+
+
+def exchange_both_ways(slave: Slave, names_out, names_in, repeat: int) -> dict:
+    """Per-step cost of reading W_hat and writing W_sum: Real ports vs the pointer path.
+
+    ``slave.version`` is bumped before each read, as a doStep does, so neither path serves a
+    cached value; the values handed over are a fresh neighbour sum each time.
+    """
+    out, inp = slave.block(names_out), slave.block(names_in)
+    w_hat, w_sum = BinaryBlock(slave, "W_hat", len(names_out)), BinaryBlock(slave, "W_sum", len(names_in))
+    values = np.linspace(-1e-3, 1e-3, len(names_in))
+
+    def real():
+        slave.version += 1
+        W = out.get(0.0)
+        inp.set(0.0, values + W)  # the master's sum would combine neighbours' W
+
+    def pointer():
+        slave.version += 1
+        W = w_hat.get(0.0)
+        np.add(values, W, out=w_sum.values)  # in place: the FMU reads it at its next doStep
+
+    stats = {"Real ports (raw get + set)": timed(real, repeat)}
+    w_sum.attach(0.0)
+    stats["pointer (BinaryBlock get + in-place set)"] = timed(pointer, repeat)
+    w_sum.detach(0.0)
+    return stats
 
 
 def plain_variant(tmp: Path) -> Path:
@@ -114,6 +146,7 @@ def main() -> None:
                     k[0] += 1
 
                 results[label]["fmi2DoStep (controller FMU)"] = timed(step, args.repeat)
+                exchange = exchange_both_ways(slave, names_out, names_in, args.repeat)
             slave.close()
     from auh_formation.controller import ControllerParameters, FormationController
     from auh_formation.trajectories import paper_orbit
@@ -144,6 +177,13 @@ def main() -> None:
     print("(fmpy's getReal/setReal convert Python lists to ctypes arrays on every call; the orchestrator uses the raw path)")
     print(f"controller step: core {core_stats[0] * 1e6:.0f} us (target <= 100 us); FMU doStep "
           f"{results['override']['fmi2DoStep (controller FMU)'][0] * 1e6:.0f} us")
+    print()
+    print("per-step weight exchange of one controller (read W_hat, write W_sum), median of", args.repeat)
+    for name, stats in exchange.items():
+        print(fmt("  " + name, stats))
+    (real_med, *_), (pointer_med, *_) = exchange.values()
+    print(f"pointer path {pointer_med * 1e6:.1f} us vs Real ports {real_med * 1e6:.1f} us: "
+          f"{real_med / pointer_med:.1f}x faster")
 
 
 if __name__ == "__main__":

@@ -39,7 +39,13 @@ INTRO = {
         "With experience (`learning = experience`, or after `t_b`) the weights are constant and need no exchange. "
         "Experience files are JSON with a header recording the network's shape "
         "(`auh_formation/learning.py`); a file of another network is refused at initialization. The number of nodes "
-        "`q` is fixed when the FMU is built (`auh-formation build --nodes Q`).",
+        "`q` is fixed when the FMU is built (`auh-formation build --nodes Q`). A master in the same process may skip "
+        "the 2 x 6q Real weight ports: following ASAM OSMP's binary variable, the Integer outputs `W_hat.base.lo`, "
+        "`W_hat.base.hi`, `W_hat.size` give the address (lower and upper 32 bits, signed) and byte size of a float64 "
+        "buffer with the weights in the order of the `W_hat[j,k]` ports, valid until the next doStep or free; writing "
+        "the address and size (8 x 6q bytes) of the master's own neighbour-sum buffer to the Integer inputs "
+        "`W_sum.base.lo`, `W_sum.base.hi`, `W_sum.size` makes each doStep read `W_sum` from there instead of the "
+        "`W_sum[j,k]` Real inputs (size 0, the default: the Real ports; `orchestrator.slave.BinaryBlock`).",
     ),
     "leader": (
         "Virtual leader",

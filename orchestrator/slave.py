@@ -20,8 +20,11 @@ from fmpy.fmi2 import (
     fmi2CallbackFreeMemoryTYPE,
     fmi2CallbackFunctions,
     fmi2CallbackLoggerTYPE,
+    fmi2Integer,
     fmi2ValueReference,
 )
+
+from auh_formation.pointer_ports import float64_view, join_address, split_address
 
 STATUS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
 _UNPACKED: dict[str, str] = {}
@@ -248,3 +251,66 @@ class Slave:
         self.messages.append((status, text))
         if self._log is not None:
             self._log(self.name, status_name(status), text)
+
+
+class BinaryBlock:
+    """A float64 buffer exchanged through an FMU's pointer variables (ASAM OSMP's binary variable).
+
+    The FMU declares three Integer variables ``<name>.base.lo``, ``<name>.base.hi`` (the
+    address, lower and upper 32 bits) and ``<name>.size`` (bytes), see
+    :mod:`auh_formation.pointer_ports`; they are valid only within one process.
+
+    * For **outputs**, :meth:`get` returns a numpy view of the FMU's buffer (no copy, no
+      per-value call), re-reading the three Integers whenever the instance may have
+      changed (the address is valid until the next doStep or free).
+    * For **inputs**, :attr:`values` is the master's own buffer of ``count`` float64;
+      :meth:`attach` hands its address to the FMU once (one fmi2SetInteger), after which
+      the master only fills :attr:`values` in place before each doStep. :meth:`detach`
+      switches the FMU back to its Real ports.
+    """
+
+    SUFFIXES = ("base.lo", "base.hi", "size")
+
+    def __init__(self, slave: Slave, name: str, count: int):
+        self.slave, self.name, self.count = slave, name, count
+        refs = [slave.reference(f"{name}.{s}", "Integer") for s in self.SUFFIXES]
+        self.causality = slave.variables[f"{name}.base.lo"].causality
+        self.vr = (fmi2ValueReference * 3)(*refs)
+        self.ints = (fmi2Integer * 3)()
+        self.values = np.zeros(count) if self.causality == "input" else None
+        self.version, self._key = -1, None
+
+    def get(self, t: float) -> np.ndarray:
+        """The FMU's buffer as a read-only float64 view of ``count`` values (outputs)."""
+        slave = self.slave
+        if self.version != slave.version:
+            status = slave.fmu.dll.fmi2GetInteger(slave.component, self.vr, 3, self.ints)
+            if status > 1:
+                slave.fail(f"fmi2GetInteger({self.name}.base.lo..size)", status, t)
+            lo, hi, size = self.ints
+            if (join_address(lo, hi), size) != self._key:
+                address = join_address(lo, hi)
+                if address == 0 or size != 8 * self.count:
+                    raise SimulationError(f"{slave.name}.{self.name}: the FMU published address {address:#x} and "
+                                          f"{size} bytes, expected {8 * self.count} bytes", slave.name, t)
+                self.values = float64_view(address, size)
+                self.values.flags.writeable = False  # the FMU's memory: read only
+                self._key = (address, size)
+            self.version = slave.version
+        return self.values
+
+    def attach(self, t: float) -> None:
+        """Give the FMU the address of :attr:`values` (inputs); it reads them at each doStep."""
+        self._set((*split_address(self.values.ctypes.data), self.values.nbytes), t)
+
+    def detach(self, t: float) -> None:
+        """Back to the FMU's Real ports (size 0, null address)."""
+        self._set((0, 0, 0), t)
+
+    def _set(self, ints, t: float) -> None:
+        slave = self.slave
+        self.ints[:] = ints
+        status = slave.fmu.dll.fmi2SetInteger(slave.component, self.vr, 3, self.ints)
+        slave.version += 1
+        if status > 1:
+            slave.fail(f"fmi2SetInteger({self.name}.base.lo..size)", status, t)

@@ -143,6 +143,6 @@ def test_weight_step_is_the_euler_step_of_the_weight_rate(degree):
     W, S, z2, nbr = rng.normal(size=(6, 50)), rng.random(50), rng.normal(size=6), rng.normal(size=(6, 50))
     Gamma, leak, gamma, h = rng.uniform(0.01, 1.0, 6), rng.uniform(0.0, 0.1, 6), rng.uniform(0.0, 0.5, 6), 0.01
     expected = W + h * weight_rate(W, S, z2, Gamma, leak, gamma, nbr, degree)
-    got = weight_step(W.copy(), h, S, z2, Gamma, weight_euler_factors(h, Gamma, leak, gamma, degree), nbr, degree,
-                      np.empty((6, 50)))
+    got = weight_step(W.copy(), h, S, z2.tolist(), (h * Gamma).tolist(), weight_euler_factors(h, Gamma, leak, gamma, degree),
+                      nbr, degree, np.empty((6, 50)))
     assert_close_to(got, expected, f"degree {degree}")

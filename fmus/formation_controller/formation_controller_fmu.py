@@ -3,6 +3,20 @@
 A thin adapter over :mod:`auh_formation.controller`; see docs/fmus/formation_controller.md
 for the port table. The FMU does not know the graph: the master writes the neighbour
 sum ``W_sum[j,k] = sum_k' a_ik' W_hat_k'[j,k]`` and the ``degree``, and reads ``W_hat``.
+
+Next to the ``6 q`` Real ports of each, the weights have a pointer path (ASAM OSMP's
+notional binary variable, :mod:`auh_formation.pointer_ports`) for a master in the same
+process, so 1,200 values need no per-value boxing:
+
+* Integer outputs ``W_hat.base.lo``, ``W_hat.base.hi``, ``W_hat.size``: the address (lower
+  and upper 32 bits, signed) and byte size of a contiguous float64 buffer holding the
+  weights in the order of the ``W_hat[j,k]`` ports (row-major); valid within this process
+  until the next fmi2DoStep or fmi2FreeInstance;
+* Integer inputs ``W_sum.base.lo``, ``W_sum.base.hi``, ``W_sum.size``: the address and byte
+  size (``8 * 6 q``) of the master's float64 buffer of the neighbour sum, same order; when
+  set, each fmi2DoStep reads ``W_sum`` from there instead of from the ``W_sum[j,k]`` Real
+  inputs. Size 0 or a null address (the default) means the Real ports, so every other host
+  is unaffected. The pointer inputs are not part of the FMU state (an address is not a value).
 """
 
 from dataclasses import fields, replace
@@ -26,6 +40,7 @@ from auh_formation.fmi_ports import (
     fail,
 )
 from auh_formation.learning import Experience
+from auh_formation.pointer_ports import PointerInput, PointerOutput
 from auh_formation.rbf import NETWORK_INFO, NetworkShape
 
 MASS_UNITS = tuple(
@@ -70,7 +85,7 @@ class FormationController(PortSlave):
         self.tau = ports.vector("tau", np.zeros(6), OUTPUT, LOAD_UNITS, "control force and moment, body frame (held over the step)", DOF_NAMES)
         refresh = self._refresh
         self.W_hat = ports.vector("W_hat", np.zeros((6, nodes)), OUTPUT, None,
-                                  "weights in use: W_hat while adapting, W_bar with experience", refresh=refresh)
+                                  "weights in use: W_hat while adapting, W_bar with experience")
         self.diagnostics = {
             name: ports.vector(name, np.zeros(6), OUTPUT, units, text, DOF_NAMES, refresh=refresh)
             for name, units, text in (
@@ -87,6 +102,9 @@ class FormationController(PortSlave):
         ports.scalar("funnel_violation", False, OUTPUT, None, "|e1| >= beta in some DOF during the last step")
         ports.scalar("funnel_violations", 0, OUTPUT, None, "steps with a funnel violation so far")
         ports.scalar("switch_time", -1.0, OUTPUT, "s", "time of the switch to experience (-1 before)")
+        PointerOutput(self, "W_hat", self.W_hat, "W_hat as one float64 buffer (order of the W_hat[j,k] ports)")
+        self.W_sum_pointer = PointerInput(self, "W_sum", 6 * nodes,
+                                          "W_sum from the master's float64 buffer (order of the W_sum[j,k] ports)")
         self.core = None
         self._stale = False
 
@@ -104,7 +122,9 @@ class FormationController(PortSlave):
         core = self.core
         was_adapting, was_violated = core.mode, self.funnel_violation
         try:
-            tau = core.step(current_time, step_size, self.eta, self.eta_d, self.eta_d_dot, self.W_sum, self.degree)
+            shared = self.W_sum_pointer.view()  # the master's buffer, or None: the Real ports
+            W_sum = self.W_sum if shared is None else shared.reshape(self.W_sum.shape)
+            tau = core.step(current_time, step_size, self.eta, self.eta_d, self.eta_d_dot, W_sum, self.degree)
         except Exception as err:  # never let an exception reach pythonfmu's C++ layer
             self.log(f"{self.instance_name}: step from t = {current_time:.6g} s was not taken: {err}", Fmi2Status.error)
             return False
@@ -134,15 +154,15 @@ class FormationController(PortSlave):
     def _publish(self):
         core = self.core
         self.mode = core.mode
-        self.funnel_violation = bool(core.violated.any())
+        self.funnel_violation = core.funnel_violated
         self.funnel_violations = core.violations
         self.switch_time = core.switch_time if core.switch_time == core.switch_time else -1.0
+        self.W_hat[:] = core.weights.ravel()  # eagerly: the W_hat.base pointer serves it without a get call
         self._stale = True
 
     def _refresh(self):
         if self._stale:
             core, d = self.core, self.diagnostics
-            self.W_hat[:] = core.weights.ravel()
             d["e1"][:], d["z1"][:], d["z2"][:], d["beta"][:] = core.e1, core.z1, core.z2, core.beta
             d["x2_hat"][:], d["d_hat"][:], d["F_hat"][:] = core.x2_hat, core.d_hat, core.F_hat
             self._stale = False

@@ -1,0 +1,115 @@
+"""Binary (pointer) ports for pythonfmu slaves, after ASAM OSMP's notional binary variable.
+
+FMI 2.0 has no binary type. ASAM OSMP (Open Simulation Interface Sensor Model Packaging)
+exchanges a buffer as three ``Integer`` variables ``<name>.base.lo``, ``<name>.base.hi``
+and ``<name>.size``: the lower and upper 32 bits of the buffer's address (each as a
+signed ``fmi2Integer``, two's complement) and its length in bytes. The address is valid
+only inside the process that owns the buffer, so only a master in the same process can
+use it; every other host sees three ordinary Integer variables and keeps using the Real
+ports next to them.
+
+Here a buffer is a contiguous block of float64 in the order of the Real ports it
+mirrors (row-major ``name[j,k]``):
+
+* :class:`PointerOutput`: the slave publishes the address of one of its own arrays
+  (valid until the next ``fmi2DoStep`` or ``fmi2FreeInstance``);
+* :class:`PointerInput`: the master writes the address of *its* buffer; the slave reads
+  from it at ``fmi2DoStep``. Size 0 or a null address (the default) means "not used".
+"""
+
+from __future__ import annotations
+
+import ctypes
+
+import numpy as np
+from pythonfmu.enums import Fmi2Causality, Fmi2Variability
+from pythonfmu.variables import Integer
+
+_MASK = 0xFFFFFFFF
+
+
+def _signed32(value: int) -> int:
+    return value - (1 << 32) if value & 0x80000000 else value
+
+
+def split_address(address: int) -> tuple[int, int]:
+    """``(lo, hi)``: the lower and upper 32 bits of a 64-bit address as signed fmi2Integer values."""
+    return _signed32(address & _MASK), _signed32((address >> 32) & _MASK)
+
+
+def join_address(lo: int, hi: int) -> int:
+    """The address of :func:`split_address`'s ``(lo, hi)`` (either sign convention)."""
+    return ((hi & _MASK) << 32) | (lo & _MASK)
+
+
+def float64_view(address: int, size_bytes: int) -> np.ndarray:
+    """A writable numpy view of ``size_bytes / 8`` float64 at ``address`` (no copy).
+
+    The caller guarantees that the memory is a live float64 buffer of this process.
+    """
+    return np.ctypeslib.as_array((ctypes.c_double * (size_bytes // 8)).from_address(address))
+
+
+def _integer(slave, name: str, causality, description: str, getter, setter=None) -> None:
+    var = Integer(name, causality=causality, variability=Fmi2Variability.discrete, description=description,
+                  getter=getter, setter=setter)
+    slave.register_variable(var, nested=False)
+
+
+class PointerOutput:
+    """Publish the address of ``array`` (contiguous float64) as ``<name>.base.lo/.base.hi/.size``.
+
+    ``refresh``, if given, is called before an address is read (as for the Real ports).
+    """
+
+    def __init__(self, slave, name: str, array: np.ndarray, description: str, refresh=None):
+        if not (array.dtype == np.float64 and array.flags.c_contiguous):
+            raise ValueError(f"{name}: a pointer output needs a contiguous float64 array")
+        self.array = array
+        lo, hi = split_address(array.ctypes.data)
+
+        def read(value):
+            if refresh is not None:
+                refresh()
+            return value
+
+        out = Fmi2Causality.output
+        _integer(slave, f"{name}.base.lo", out, f"{description}: lower 32 bits of the address (OSMP binary variable)",
+                 lambda: read(lo))
+        _integer(slave, f"{name}.base.hi", out, f"{description}: upper 32 bits of the address", lambda: read(hi))
+        _integer(slave, f"{name}.size", out, f"{description}: size in bytes (8 per value)", lambda: array.nbytes)
+
+
+class PointerInput:
+    """Three Integer inputs ``<name>.base.lo/.base.hi/.size`` through which a master hands over a buffer.
+
+    ``values`` holds ``[lo, hi, size]`` (a list, so it can be part of the FMU state).
+    """
+
+    def __init__(self, slave, name: str, count: int, description: str):
+        self.name, self.count, self.values = name, count, [0, 0, 0]
+        self._view, self._key = None, None
+        inp = Fmi2Causality.input
+        for i, (suffix, text) in enumerate((("base.lo", "lower 32 bits of the address (OSMP binary variable; 0 = "
+                                                         "use the Real ports)"),
+                                            ("base.hi", "upper 32 bits of the address"),
+                                            ("size", f"size in bytes, 0 or {8 * count} (0 = use the Real ports)"))):
+            _integer(slave, f"{name}.{suffix}", inp, f"{description}: {text}", lambda i=i: self.values[i],
+                     lambda v, i=i: self.values.__setitem__(i, int(v)))
+
+    def view(self) -> np.ndarray | None:
+        """The master's buffer as a float64 array of ``count`` values, or ``None`` if not in use.
+
+        Raises :class:`ValueError` (one line, naming the variable and the fix) for a size
+        that is neither 0 nor ``8 count`` bytes.
+        """
+        lo, hi, size = self.values
+        address = join_address(lo, hi)
+        if size == 0 or address == 0:
+            return None
+        if size != 8 * self.count:
+            raise ValueError(f"{self.name}.size: {size} bytes, expected {8 * self.count} (6 x q float64) or 0 "
+                             "to use the Real ports")
+        if self._key != (address, size):
+            self._view, self._key = float64_view(address, size), (address, size)
+        return self._view

@@ -1,0 +1,139 @@
+"""The controller FMU's pointer path for the weights (ASAM OSMP's binary variable), issue 12.
+
+The weights read through ``W_hat.base.lo/.hi/.size`` equal those read through fmi2GetReal bit
+for bit, and a neighbour sum handed over through ``W_sum.base.*`` gives the same controller
+steps as the same values written to the ``W_sum[j,k]`` Real ports.
+"""
+
+import ctypes
+
+import numpy as np
+import pytest
+from fmpy import read_model_description
+from numpy.testing import assert_array_equal
+
+from auh_formation.pointer_ports import float64_view, join_address, split_address
+from orchestrator.slave import BinaryBlock, SimulationError, Slave, unpack
+
+Q, H = 200, 0.01
+W_HAT = [f"W_hat[{j},{k}]" for j in range(1, 7) for k in range(1, Q + 1)]
+W_SUM = [f"W_sum[{j},{k}]" for j in range(1, 7) for k in range(1, Q + 1)]
+
+
+@pytest.mark.parametrize(
+    "address, lo, hi",
+    [
+        (0, 0, 0),
+        (1, 1, 0),
+        (0x7FFF_FFFF, 0x7FFF_FFFF, 0),
+        (0x8000_0000, -(1 << 31), 0),  # bit 31 set: a negative fmi2Integer (two's complement, as OSMP)
+        (0xFFFF_FFFF, -1, 0),
+        (0x1_0000_0000, 0, 1),
+        (0x7F12_3456_89AB_CDEF, 0x89AB_CDEF - (1 << 32), 0x7F12_3456),
+        (0xFFFF_FFFF_FFFF_FFFF, -1, -1),
+    ],
+)
+def test_address_split_into_two_signed_32_bit_integers(address, lo, hi):
+    assert split_address(address) == (lo, hi)
+    assert all(-(1 << 31) <= v < (1 << 31) for v in split_address(address))
+    assert join_address(lo, hi) == address
+    assert join_address(lo & 0xFFFF_FFFF, hi & 0xFFFF_FFFF) == address  # unsigned halves read back the same
+
+
+def test_float64_view_is_the_memory_itself():
+    buffer = np.arange(12.0)
+    view = float64_view(buffer.ctypes.data, buffer.nbytes)
+    assert_array_equal(view, buffer)
+    buffer[3] = -7.5
+    assert view[3] == -7.5 and ctypes.addressof(ctypes.c_double.from_buffer(view)) == buffer.ctypes.data
+
+
+def controller(fmus, name: str) -> Slave:
+    """An adaptive controller FMU instance, initialised 1 m off its slot."""
+    path = fmus["formation_controller"]
+    slave = Slave(name, read_model_description(str(path)), unpack(path))
+    slave.instantiate()
+    slave.setup(0.0)
+    slave.set_parameters({"eta_star[2]": 5.0, "learning": "adaptive", "Gamma[1]": 0.5, "Gamma[2]": 0.5}, 0.0)
+    slave.enter_initialization(0.0)
+    slave.block([f"eta[{i}]" for i in range(1, 7)]).set(0.0, np.array([20.0, -29.0, 0, 0, 0, 0]))
+    slave.block([f"eta_d[{i}]" for i in range(1, 7)]).set(0.0, np.array([20.0, -30.0, 0, 0, 0, 0]))
+    slave.block([f"eta_d_dot[{i}]" for i in range(1, 7)]).set(0.0, np.array([3.0, 2.0, 0, 0, 0, 0.1]))
+    slave.set_parameters({"degree": 2.0}, 0.0)
+    slave.exit_initialization(0.0)
+    return slave
+
+
+def neighbour_sum(k: int) -> np.ndarray:
+    """A neighbour sum that changes every step (what two neighbours' weights might be)."""
+    return np.sin(0.37 * k + np.linspace(0.0, 6.0, 6 * Q)) * 1e-3 * (1 + k)
+
+
+@pytest.mark.fmu
+@pytest.mark.parametrize("steps", [1, 30])
+def test_weights_through_the_pointer_equal_fmi2GetReal_bit_for_bit(fmus, steps):
+    slave = controller(fmus, "pointer_out")
+    try:
+        real = slave.block(W_HAT)
+        binary = BinaryBlock(slave, "W_hat", 6 * Q)
+        for k in range(steps):
+            slave.block(W_SUM).set(k * H, neighbour_sum(k))
+            slave.do_step(k * H, H)
+            through_pointer = binary.get((k + 1) * H).copy()
+            assert_array_equal(through_pointer, real.get((k + 1) * H))
+        assert np.abs(through_pointer).max() > 0.0  # the weights moved, so the comparison means something
+        assert not binary.get(0.0).flags.writeable
+    finally:
+        slave.close()
+
+
+@pytest.mark.fmu
+@pytest.mark.parametrize("switch_back_at", [None, 10])
+def test_W_sum_through_the_pointer_gives_the_same_steps_as_the_real_ports(fmus, switch_back_at):
+    """Two instances from the same start; one gets W_sum as Reals, the other through its buffer."""
+    by_real, by_pointer = controller(fmus, "by_real"), controller(fmus, "by_pointer")
+    try:
+        shared = BinaryBlock(by_pointer, "W_sum", 6 * Q)
+        shared.attach(0.0)
+        outputs = [f"tau[{i}]" for i in range(1, 7)] + W_HAT
+        for k in range(20):
+            values = neighbour_sum(k)
+            by_real.block(W_SUM).set(k * H, values)
+            if k == switch_back_at:
+                shared.detach(k * H)
+            if switch_back_at is not None and k >= switch_back_at:
+                by_pointer.block(W_SUM).set(k * H, values)  # the Real ports again
+                shared.values[:] = np.nan  # ignored after detach
+            else:
+                shared.values[:] = values  # in place: no FMI call
+            by_real.do_step(k * H, H)
+            by_pointer.do_step(k * H, H)
+            assert_array_equal(by_pointer.block(outputs).get((k + 1) * H), by_real.block(outputs).get((k + 1) * H))
+    finally:
+        by_real.close()
+        by_pointer.close()
+
+
+@pytest.mark.fmu
+def test_a_wrong_buffer_size_fails_the_step_with_a_message(fmus):
+    slave = controller(fmus, "bad_size")
+    try:
+        shared = BinaryBlock(slave, "W_sum", 6 * Q)
+        shared.attach(0.0)
+        shared._set((*split_address(shared.values.ctypes.data), 8 * Q), 0.0)  # one row only
+        with pytest.raises(SimulationError, match=r"W_sum\.size: 1600 bytes, expected 9600"):
+            slave.do_step(0.0, H)
+    finally:
+        slave.close()
+
+
+@pytest.mark.fmu
+def test_other_hosts_see_standard_integer_variables(fmus):
+    md = read_model_description(str(fmus["formation_controller"]))
+    variables = {v.name: v for v in md.modelVariables}
+    for name, causality in (("W_hat", "output"), ("W_sum", "input")):
+        for suffix in BinaryBlock.SUFFIXES:
+            v = variables[f"{name}.{suffix}"]
+            assert (v.type, v.causality, v.variability) == ("Integer", causality, "discrete")
+            if causality == "input":
+                assert int(v.start) == 0  # default: the Real ports

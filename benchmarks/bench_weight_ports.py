@@ -10,7 +10,7 @@ Prints medians (and 10th-90th percentiles) of:
 * the per-step weight exchange of one controller both ways: the Real ports (raw
   ``fmi2GetReal`` of ``W_hat`` + raw ``fmi2SetReal`` of ``W_sum``, as the orchestrator does) and
   the pointer path (``W_hat.base.*``/``W_sum.base.*``, ASAM OSMP's binary variable, through
-  ``orchestrator.slave.BinaryBlock``: one ``fmi2GetInteger`` of 3 values and an in-place copy
+  ``orchestrator.master.slave.BinaryBlock``: one ``fmi2GetInteger`` of 3 values and an in-place copy
   into the master's buffer), with the ratio.
 """
 
@@ -28,8 +28,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from orchestrator.build import FMUS, FmuSpec, build_all, build_fmu  # noqa: E402
-from orchestrator.slave import BinaryBlock, Slave, unpack  # noqa: E402
+from orchestrator.tooling.build import FMUS, FmuSpec, build_all, build_fmu  # noqa: E402
+from orchestrator.master.slave import BinaryBlock, Slave, unpack  # noqa: E402
 
 
 def timed(fn, repeat):
@@ -105,7 +105,7 @@ def plain_variant(tmp: Path) -> Path:
     script = "formation_controller_plain_fmu.py"  # a unique module name: both load in this process
     (folder / script).write_text(stripped)
     plain = FmuSpec("formation_controller", script, spec.options)
-    import orchestrator.build as b
+    import orchestrator.tooling.build as b
 
     saved = b.FMU_SOURCES
     b.FMU_SOURCES = tmp

@@ -13,7 +13,7 @@ from fmpy import read_model_description
 from numpy.testing import assert_array_equal
 
 from auh_formation.pointer_ports import float64_view, join_address, split_address
-from orchestrator.slave import BinaryBlock, SimulationError, Slave, unpack
+from orchestrator.master.slave import BinaryBlock, SimulationError, Slave, unpack
 
 Q, H = 200, 0.01
 W_HAT = [f"W_hat[{j},{k}]" for j in range(1, 7) for k in range(1, Q + 1)]

@@ -45,7 +45,7 @@ INTRO = {
         "buffer with the weights in the order of the `W_hat[j,k]` ports, valid until the next doStep or free; writing "
         "the address and size (8 x 6q bytes) of the master's own neighbour-sum buffer to the Integer inputs "
         "`W_sum.base.lo`, `W_sum.base.hi`, `W_sum.size` makes each doStep read `W_sum` from there instead of the "
-        "`W_sum[j,k]` Real inputs (size 0, the default: the Real ports; `orchestrator.slave.BinaryBlock`).",
+        "`W_sum[j,k]` Real inputs (size 0, the default: the Real ports; `orchestrator.master.slave.BinaryBlock`).",
     ),
     "leader": (
         "Virtual leader",

@@ -115,6 +115,27 @@ def test_W_sum_through_the_pointer_gives_the_same_steps_as_the_real_ports(fmus, 
 
 
 @pytest.mark.fmu
+def test_a_row_of_the_masters_sum_matrix_serves_as_the_buffer(fmus):
+    """The rows of ``Y = A W`` are contiguous: the FMU reads its neighbour sum straight from its row."""
+    by_real, by_row = controller(fmus, "row_real"), controller(fmus, "row_pointer")
+    try:
+        Y = np.zeros((3, 6 * Q))
+        shared = BinaryBlock(by_row, "W_sum", 6 * Q, values=Y[1])
+        shared.attach(0.0)
+        for k in range(5):
+            np.matmul(np.array([[0, 1, 1], [1, 0, 1], [1, 1, 0]], float), np.tile(neighbour_sum(k), (3, 1)), out=Y)
+            by_real.block(W_SUM).set(k * H, Y[1])
+            by_real.do_step(k * H, H)
+            by_row.do_step(k * H, H)
+            assert_array_equal(by_row.block(W_HAT).get((k + 1) * H), by_real.block(W_HAT).get((k + 1) * H))
+        with pytest.raises(ValueError, match="W_sum: the buffer must be 1200 contiguous float64"):
+            BinaryBlock(by_row, "W_sum", 6 * Q, values=Y[:, :1200].T.copy().T[0])
+    finally:
+        by_real.close()
+        by_row.close()
+
+
+@pytest.mark.fmu
 def test_a_wrong_buffer_size_fails_the_step_with_a_message(fmus):
     slave = controller(fmus, "bad_size")
     try:

@@ -263,21 +263,26 @@ class BinaryBlock:
     * For **outputs**, :meth:`get` returns a numpy view of the FMU's buffer (no copy, no
       per-value call), re-reading the three Integers whenever the instance may have
       changed (the address is valid until the next doStep or free).
-    * For **inputs**, :attr:`values` is the master's own buffer of ``count`` float64;
-      :meth:`attach` hands its address to the FMU once (one fmi2SetInteger), after which
-      the master only fills :attr:`values` in place before each doStep. :meth:`detach`
-      switches the FMU back to its Real ports.
+    * For **inputs**, :attr:`values` is the master's buffer of ``count`` float64 (its own,
+      or ``values``, e.g. a row of the master's neighbour-sum matrix, which must stay alive
+      while attached); :meth:`attach` hands its address to the FMU once (one
+      fmi2SetInteger), after which the master only updates :attr:`values` in place before
+      each doStep. :meth:`detach` switches the FMU back to its Real ports.
     """
 
     SUFFIXES = ("base.lo", "base.hi", "size")
 
-    def __init__(self, slave: Slave, name: str, count: int):
+    def __init__(self, slave: Slave, name: str, count: int, values: np.ndarray | None = None):
         self.slave, self.name, self.count = slave, name, count
         refs = [slave.reference(f"{name}.{s}", "Integer") for s in self.SUFFIXES]
         self.causality = slave.variables[f"{name}.base.lo"].causality
         self.vr = (fmi2ValueReference * 3)(*refs)
         self.ints = (fmi2Integer * 3)()
-        self.values = np.zeros(count) if self.causality == "input" else None
+        self.values = None
+        if self.causality == "input":  # the master's buffer: its own, or one it passes (e.g. a row of A @ W)
+            self.values = np.zeros(count) if values is None else values
+            if not (self.values.dtype == np.float64 and self.values.flags.c_contiguous and self.values.size == count):
+                raise ValueError(f"{slave.name}.{name}: the buffer must be {count} contiguous float64")
         self.version, self._key = -1, None
 
     def get(self, t: float) -> np.ndarray:

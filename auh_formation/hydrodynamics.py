@@ -89,7 +89,7 @@ def internal_forces(c: tuple[float, ...], phi: float, theta: float, nu, k_u: flo
       ``[nu2 x a, nu1 x a + nu2 x b]`` (tested against :func:`m2c`);
     * diagonal linear and quadratic damping ``(D_lin + D_quad |nu|) nu`` (eq. 6.58, 6.61);
     * restoring forces ``g(eta)`` (eq. 4.6) with ``W - B`` and the arms ``r_g W - r_b B``;
-    * the unmodelled dynamics of the paper's section 5 (shared/method.md section 1),
+    * the unmodelled dynamics of the paper's section 5 (docs/method.md section 1),
       ``Delta = [cos(u)^2 + 1, sin(v)^2 + 1, 0.1 w^2 + 1, 1 - cos(p)^2, 1 - sin(q)^2, 0.2 r^2]``.
 
     Written out on plain floats (one function, no temporaries): this runs four times per

@@ -15,6 +15,7 @@ import json
 import math
 import platform
 import sys
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -23,12 +24,16 @@ import numpy as np
 import auh_formation
 from auh_formation.files import atomic_write_text
 
+from .formation.fmu_files import check_fmu_file
+from .formation.network import require_ideal
 from .formation.scenario import Scenario, ScenarioError, load_scenario
 from .formation.structure import Formation, formation
 from .master.execution import Execution, Outcome, read_descriptions
+from .master.interrupts import interrupt_requested
 from .master.recorder import Recorder, all_outputs, read_table
 from .master.slave import SimulationError
 from .tooling.build import DEFAULT_BUILD_DIR, FMUS, build_specs, controller_spec
+from .tooling.run_folder import RunFolder, RunFolderError, fresh_path
 
 ROLE_FMU = {"leader": "leader", "plant": "auh_plant", "controller": "formation_controller"}
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
@@ -72,6 +77,8 @@ def prepare(scenario: Scenario, build_dir: Path = DEFAULT_BUILD_DIR, log=None, r
     """The checked formation of a scenario: FMUs resolved (built if needed), their
     modelDescriptions read, the system structure made."""
     fmus = resolve_fmus(scenario, build_dir, log=log or (lambda *a: None))
+    for role, path in fmus.items():
+        check_fmu_file(role, path)  # corrupt zip, no binary for this platform: named by the user's path
     try:
         by_path = read_descriptions(set(fmus.values()))
     except SimulationError as err:
@@ -120,20 +127,49 @@ def _execute(execution: Execution, run_dir: Path, steps: int, every: int, column
 
 
 def run_scenario(scenario: Scenario | str | Path, out_dir: str | Path | None = None, stop_time: float | None = None,
-                 progress=None, log=None, build_dir: Path = DEFAULT_BUILD_DIR, stop=None) -> Result:
+                 progress=None, log=None, build_dir: Path = DEFAULT_BUILD_DIR, stop=interrupt_requested,
+                 overwrite: bool = False) -> Result:
     """Run a scenario; returns a :class:`Result` (also when the simulation fails).
 
-    ``stop()`` is asked between steps (a Ctrl-C flag). Raises
-    :class:`~orchestrator.formation.scenario.ScenarioError` or :class:`InputError` for bad
-    input found before the first step.
+    The run writes into a staging folder moved to ``out_dir`` at the end (or at the
+    failure); an existing non-empty ``out_dir`` is refused unless ``overwrite``
+    (:mod:`orchestrator.tooling.run_folder`). ``stop()`` is asked between steps (by default
+    the Ctrl-C flag of :mod:`orchestrator.master.interrupts`). Raises
+    :class:`~orchestrator.formation.scenario.ScenarioError`, :class:`InputError` or
+    :class:`~orchestrator.tooling.run_folder.RunFolderError` for bad input found before the
+    first step, leaving no folder behind.
     """
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
     if stop_time is not None:
         scenario = scenario.with_stop_time(stop_time)
-    run_dir = Path(out_dir) if out_dir is not None else default_run_dir(scenario.name)
-    form = prepare(scenario, build_dir, log, run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
+    folder = RunFolder(out_dir if out_dir is not None else fresh_path(default_run_dir(scenario.name)), overwrite,
+                       "--out" if out_dir is not None else "out_dir")
+    require_ideal(scenario, "the co-simulation master")  # until the channel is a function of the master
+    form = prepare(scenario, build_dir, log)  # bad input fails here, before any folder exists
+    with staged(folder) as run_dir:  # the controllers write their experience files into the run folder
+        form = formation(scenario, form.fmus, form.descriptions, run_dir)
+        return _run_formation(folder, run_dir, form, progress, log, stop)
+
+
+@contextmanager
+def staged(folder: RunFolder):
+    """The staging folder of a run: discarded after bad input, published after anything else."""
+    run_dir = folder.create()
+    try:
+        yield run_dir
+    except (ScenarioError, InputError, RunFolderError):
+        folder.discard()  # a bad input leaves no half-made folder
+        raise
+    except BaseException:
+        if folder.staging is not None:
+            folder.publish()  # an internal failure keeps what the run wrote
+        raise
+
+
+def _run_formation(folder: RunFolder, run_dir: Path, form: Formation, progress, log, stop) -> Result:
+    """The body of :func:`run_scenario`, writing into the staging folder ``run_dir``."""
+    scenario = form.scenario
     fmu_log = FmuLog(log)
     monitors, figures = [], {"switch_time": None, "funnel_violations": None}
     try:
@@ -148,8 +184,21 @@ def run_scenario(scenario: Scenario | str | Path, out_dir: str | Path | None = N
     finally:
         fmu_log.write(run_dir / "fmu.log")
     summary = summarize(form, outcome, monitors[0], figures)
+    summary["time_recorded"] = _last_time(results)
+    return _publish(folder, run_dir, summary, outcome, results)
+
+
+def _last_time(results: Path) -> float | None:
+    """Time of the results table's last row (s), None if it has none."""
+    with open(results, "rb") as f:
+        lines = f.read().splitlines()
+    return float(lines[-1].split(b",", 1)[0]) if len(lines) > 1 else None
+
+
+def _publish(folder: RunFolder, run_dir: Path, summary: dict, outcome: Outcome, results: Path) -> Result:
     atomic_write_text(run_dir / "summary.json", json.dumps(summary, indent=2))
-    files = {"results": results, "summary": run_dir / "summary.json", "log": run_dir / "fmu.log"}
+    run_dir = folder.publish()
+    files = {"results": run_dir / results.name, "summary": run_dir / "summary.json", "log": run_dir / "fmu.log"}
     experience = run_dir / "experience"
     files["experience"] = sorted(experience.glob("*.json")) if experience.is_dir() else []
     return Result(run_dir, summary, outcome, EXIT_OK if outcome.completed else EXIT_FAILED, files)
@@ -157,7 +206,7 @@ def run_scenario(scenario: Scenario | str | Path, out_dir: str | Path | None = N
 
 def run_system(path: str | Path, out_dir: str | Path | None = None, stop_time: float | None = None,
                step_size: float | None = None, algorithm: str = "jacobi", output_interval: float | None = None,
-               progress=None, log=None, stop=None) -> Result:
+               progress=None, log=None, stop=interrupt_requested, overwrite: bool = False) -> Result:
     """Run an OSP-IS system structure (a file or a folder holding ``OspSystemStructure.xml``).
 
     The step is the file's ``BaseStepSize`` unless ``step_size`` is given; the stop time is
@@ -179,23 +228,23 @@ def run_system(path: str | Path, out_dir: str | Path | None = None, stop_time: f
     every = _whole(output_interval, h, "--output-interval") if output_interval is not None else 1
     from .master.algorithm import FixedStepAlgorithm
 
-    run_dir = Path(out_dir) if out_dir is not None else default_run_dir(system.source.parent.name or "system")
-    run_dir.mkdir(parents=True, exist_ok=True)
-    fmu_log = FmuLog(log)
-    try:
-        with Execution(system.structure, FixedStepAlgorithm(h, algorithm, system.start_time), None, fmu_log) as ex:
-            outcome, results = _execute(ex, run_dir, steps, every, lambda e: all_outputs(e, system.grouped), None,
-                                        lambda e: (), progress, stop)
-    finally:
-        fmu_log.write(run_dir / "fmu.log")
-    summary = {"system": {"source": str(system.source), "simulators": [s.name for s in system.structure.simulators],
-                          "functions": [f.name for f in system.structure.functions]},
-               **_outcome_fields(outcome, steps, system.start_time), "algorithm": algorithm, "step_size": h,
-               "fmus": {str(p): _sha256(p) for p in sorted({s.fmu for s in system.structure.simulators})},
-               "versions": versions()}
-    atomic_write_text(run_dir / "summary.json", json.dumps(summary, indent=2))
-    files = {"results": results, "summary": run_dir / "summary.json", "log": run_dir / "fmu.log"}
-    return Result(run_dir, summary, outcome, EXIT_OK if outcome.completed else EXIT_FAILED, files)
+    folder = RunFolder(out_dir if out_dir is not None else fresh_path(default_run_dir(system.source.parent.name or "system")),
+                       overwrite, "--out" if out_dir is not None else "out_dir")
+    with staged(folder) as run_dir:
+        fmu_log = FmuLog(log)
+        try:
+            with Execution(system.structure, FixedStepAlgorithm(h, algorithm, system.start_time), None, fmu_log) as ex:
+                outcome, results = _execute(ex, run_dir, steps, every, lambda e: all_outputs(e, system.grouped), None,
+                                            lambda e: (), progress, stop)
+        finally:
+            fmu_log.write(run_dir / "fmu.log")
+        summary = {"system": {"source": str(system.source), "simulators": [s.name for s in system.structure.simulators],
+                              "functions": [f.name for f in system.structure.functions]},
+                   **_outcome_fields(outcome, steps, system.start_time), "time_recorded": _last_time(results),
+                   "algorithm": algorithm, "step_size": h,
+                   "fmus": {str(p): _sha256(p) for p in sorted({s.fmu for s in system.structure.simulators})},
+                   "versions": versions()}
+        return _publish(folder, run_dir, summary, outcome, results)
 
 
 def _whole(span: float, h: float, flag: str) -> int:

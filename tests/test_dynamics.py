@@ -184,7 +184,8 @@ def test_step_reports_the_singularity_instead_of_nan():
         (dict(D_lin=[-1.0, 0, 0, 0, 0, 0]), "D_lin[1]"),
         (dict(D_quad=[0, 0, 0, 0, 0, -5.0]), "D_quad[6]"),
         (dict(M_A=[0, -3.0, 0, 0, 0, 0]), "M_A[2]"),
-        (dict(Ix=-40.0), "not positive definite"),
+        (dict(Ix=-40.0), "Ix: moment of inertia -40.0 kg m\^2 must be positive"),
+        (dict(Ixy=1e4), "I_g is not positive definite"),
         (dict(W=math.nan), "W:"),
     ],
 )

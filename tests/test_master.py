@@ -188,7 +188,7 @@ def test_the_osp_export_of_the_paper_scenario_reproduces_its_run(tmp_path):
     from orchestrator.formation.scenario import load_scenario
 
     scenario = load_scenario(_short_paper(tmp_path))
-    exported = export_scenario(scenario, "osp", tmp_path / "osp")
+    exported = export_scenario(scenario, "osp", tmp_path / "osp", check_step=False)  # for our Gauss-Seidel
     etree.XMLSchema(etree.parse(str(SCHEMAS / "OspSystemStructure.xsd"))).assertValid(etree.parse(str(exported)))
     md = next((tmp_path / "osp").glob("*_OspModelDescription.xml"))
     etree.XMLSchema(etree.parse(str(SCHEMAS / "OspModelDescription.xsd"))).assertValid(etree.parse(str(md)))

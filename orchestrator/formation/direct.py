@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from auh_formation.broadcast import make_trigger, published, trigger_from_parameters
 from auh_formation.controller import MODE_ADAPTIVE, FormationController, controller_from_parameters
 from auh_formation.learning import Experience
 from auh_formation.parameters import group
@@ -26,6 +27,7 @@ from auh_formation.trajectories import trajectory_from_parameters
 
 from ..tooling.build import FMU_SOURCES, FMUS, controller_spec, source_model_description
 from .monitor import ErrorMaxima
+from .network import Channel, consensus_error
 from .scenario import Scenario, ScenarioError, load_scenario
 from .structure import Formation, formation
 
@@ -38,6 +40,8 @@ class DirectResult:
     states: np.ndarray  # final [eta, nu] per agent
     history: dict | None  # time, eta, F, F_hat, d_hat (n, agents, 6), eta_d (n, 6) at the output interval
     controllers: list
+    triggers: list  # EventTrigger or None per agent (auh_formation.broadcast)
+    channel: Channel  # the network (orchestrator.formation.network), with its counters
 
 
 def defaults(md) -> dict:
@@ -68,7 +72,7 @@ def run_direct(scenario: Scenario | str, record: bool = False) -> DirectResult:
               for s in system.structure.simulators}
     t0, h = scenario.start_time, scenario.step_size
     leader = trajectory_from_parameters(values["leader"], FMU_SOURCES / "leader" / "resources")
-    plants, x, controllers = [], [], []
+    plants, x, controllers, triggers = [], [], [], []
     eta_d, eta_d_dot, _ = leader(t0)
     for agent in system.agents:
         model, x0, substeps = plant_from_parameters(values[agent.plant])
@@ -79,13 +83,16 @@ def run_direct(scenario: Scenario | str, record: bool = False) -> DirectResult:
         ctrl = FormationController(params, experience)
         ctrl.initialize(t0, x0[:6], eta_d, eta_d_dot)
         controllers.append(ctrl)
+        triggers.append(make_trigger(trigger_from_parameters(values[agent.controller]), t0, ctrl.weights))
     A = system.adjacency
     degrees = A.sum(axis=1)
     taus = [c.tau.copy() for c in controllers]
     maxima = ErrorMaxima(np.array([a.offset for a in system.agents]),
                          [c.params.t_f for c in controllers], [c.params.t_b for c in controllers])
-    history = {"time": [], "eta": [], "eta_d": [], "F": [], "F_hat": [], "d_hat": []} if record else None
+    history = {"time": [], "eta": [], "eta_d": [], "F": [], "F_hat": [], "d_hat": [], "consensus": []} if record else None
     W_sum = [None] * len(controllers)
+    channel = Channel(scenario.network, A, scenario.exchange_period, t0, published_weights(triggers, controllers))
+    carried = [0] * len(controllers)  # each trigger's broadcast count at the last exchange
     gauss_seidel = scenario.algorithm == "gauss-seidel"
     wall0 = wallclock.perf_counter()
 
@@ -99,14 +106,20 @@ def run_direct(scenario: Scenario | str, record: bool = False) -> DirectResult:
             history["F"].append([model.lumped_uncertainty(xi[:6], xi[6:]) for (model, _), xi in zip(plants, x)])
             history["F_hat"].append([c.F_hat.copy() for c in controllers])
             history["d_hat"].append([c.d_hat.copy() for c in controllers])
+            history["consensus"].append(consensus_error(np.array([c.weights for c in controllers])))
 
     observe(t0, eta_d)
     for k in range(scenario.steps):
         t = t0 + k * h
         if k % scenario.exchange_every == 0 and any(c.mode == MODE_ADAPTIVE for c in controllers):
-            W = np.array([c.weights.ravel() for c in controllers])
-            W_sum = [row.reshape(6, -1) for row in A @ W]
+            # without triggering every exchange carries a broadcast; with it, only a new one
+            sent = np.array([b is None or b.broadcasts != n for b, n in zip(triggers, carried)])
+            carried = [b.broadcasts if b is not None else 0 for b in triggers]
+            W_sum = [row.reshape(6, -1) for row in channel.exchange(t, published_weights(triggers, controllers), sent)]
         new = [c.step(t, h, x[i][:6], eta_d, eta_d_dot, W_sum[i], degrees[i]) for i, c in enumerate(controllers)]
+        for b, c in zip(triggers, controllers):  # the event check at the end of the step, as in the FMU
+            if b is not None:
+                b.update(t + h, c.weights)
         applied = new if gauss_seidel else taus
         for i, (model, substeps) in enumerate(plants):
             x[i] = model.step(t, x[i], applied[i], h, substeps)
@@ -117,4 +130,9 @@ def run_direct(scenario: Scenario | str, record: bool = False) -> DirectResult:
     wall = wallclock.perf_counter() - wall0
     if record:
         history = {k: np.array(v) for k, v in history.items()}
-    return DirectResult(scenario.steps, wall, maxima, np.array(x), history, controllers)
+    return DirectResult(scenario.steps, wall, maxima, np.array(x), history, controllers, triggers, channel)
+
+
+def published_weights(triggers: list, controllers: list) -> np.ndarray:
+    """What each AUH publishes (its last broadcast with triggering), one flattened row per AUH."""
+    return np.array([published(b, c.weights).ravel() for b, c in zip(triggers, controllers)])

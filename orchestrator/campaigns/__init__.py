@@ -1,0 +1,1 @@
+"""Campaigns: sweep files, their cases run on Dask, the campaign table and figures."""

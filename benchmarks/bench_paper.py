@@ -1,23 +1,26 @@
 """Wall time of the paper scenario: FMU co-simulation vs the same maths without FMI.
 
-    python benchmarks/bench_paper.py [--repeat 3] [--stop-time 200] [--json FILE]
+    python benchmarks/bench_paper.py [--repeat 3] [--stop-time 200] [--json]
 
 Modes, each run through the FMUs (``orchestrator.runner``) and directly (``orchestrator.formation.direct``):
 
 * ``adaptive``: adaptive NN control for the whole run (the paper's Table 3, left column);
 * ``experience``: experience-based control for the whole run, from the weights learned by a
   ``learn_then_experience`` run of the same scenario (Table 3, right column);
-* ``paper``: the scenario as shipped (learn until 20 + 20 pi s, then experience).
+* ``as_shipped``: the scenario as shipped (learn until 20 + 20 pi s, then experience).
 
 Prints medians over ``--repeat`` runs of the stepping loop's wall time (instantiation and
 the FMU build excluded) and the ratios the issue asks for: FMI overhead (co-simulation /
-direct) and experience / adaptive. The paper: 97.62 s adaptive, 83.67 s experience
+direct) and experience / adaptive. With ``--json`` it prints one JSON object instead,
+``{"adaptive": {"cosim_s": .., "direct_s": .., ...}, "experience": {...}, "as_shipped": {...}}``
+(anything the runs print goes to stderr). The paper: 97.62 s adaptive, 83.67 s experience
 (ratio 0.857), MATLAB 2021a on an i5-11400.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import copy
 import json
 import statistics
@@ -39,7 +42,7 @@ PAPER = ROOT / "scenarios" / "paper_lozenge.toml"
 def scenario(mode: str, stop_time: float, experience_dir: Path | None):
     raw = tomllib.loads(PAPER.read_text())
     raw["simulation"]["stop_time"] = stop_time
-    if mode != "paper":
+    if mode != "as_shipped":
         raw["learning"]["mode"] = mode
     if mode == "experience":
         raw["learning"]["experience_file"] = str(experience_dir / "{name}.json")
@@ -55,40 +58,43 @@ def measure(mode: str, repeat: int, stop_time: float, experience_dir, work: Path
         errors.append(max(max(a["max_abs_error_after_tf"]) for a in result.summary["agents"].values()))
         direct.append(run_direct(scenario(mode, stop_time, experience_dir)).wall_time)
     return {
-        "cosim_median": statistics.median(cosim), "cosim_runs": cosim,
-        "direct_median": statistics.median(direct), "direct_runs": direct,
+        "cosim_s": statistics.median(cosim), "direct_s": statistics.median(direct),
         "overhead": statistics.median(cosim) / statistics.median(direct),
-        "max_error_after_tf": max(errors),
+        "cosim_runs_s": cosim, "direct_runs_s": direct, "max_error_after_tf": max(errors),
     }
+
+
+def report(results: dict, repeat: int, stop_time: float) -> None:
+    """The human table."""
+    print(f"paper scenario, 4 AUHs, {stop_time:g} s at 0.01 s, median of {repeat} runs (stepping loop only)")
+    print(f"{'mode':12s} {'co-simulation':>14s} {'direct':>10s} {'FMI overhead':>13s} {'max |e| after t_f':>18s}")
+    for mode, r in results.items():
+        print(f"{mode:12s} {r['cosim_s']:12.2f} s {r['direct_s']:8.2f} s {r['overhead']:12.2f}x "
+              f"{r['max_error_after_tf']:17.2e}")
+    a, e, p = results["adaptive"], results["experience"], results["as_shipped"]
+    print(f"experience / adaptive: co-simulation {e['cosim_s'] / a['cosim_s']:.3f}, direct "
+          f"{e['direct_s'] / a['direct_s']:.3f} (paper: 83.67 / 97.62 = 0.857)")
+    print(f"targets (issue 12): as shipped <= 10 s ({p['cosim_s']:.1f} s), adaptive <= 12 s ({a['cosim_s']:.1f} s), "
+          f"FMI overhead <= 1.5x adaptive ({a['overhead']:.2f}x)")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--stop-time", type=float, default=200.0)
-    parser.add_argument("--json", type=Path, default=None, help="also write the numbers here")
+    parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     args = parser.parse_args()
-    with tempfile.TemporaryDirectory(prefix="auh_bench_") as tmp:
+    with tempfile.TemporaryDirectory(prefix="auh_bench_") as tmp, \
+            contextlib.redirect_stdout(sys.stderr if args.json else sys.stdout):
         work = Path(tmp)
-        learn = run_scenario(scenario("paper", max(args.stop_time, 90.0), None), work / "learn")
+        learn = run_scenario(scenario("as_shipped", max(args.stop_time, 90.0), None), work / "learn")
         experience_dir = learn.run_dir / "experience"
         results = {mode: measure(mode, args.repeat, args.stop_time, experience_dir, work)
-                   for mode in ("adaptive", "experience", "paper")}
-    print(f"paper scenario, 4 AUHs, {args.stop_time:g} s at 0.01 s, median of {args.repeat} runs (stepping loop only)")
-    print(f"{'mode':12s} {'co-simulation':>14s} {'direct':>10s} {'FMI overhead':>13s} {'max |e| after t_f':>18s}")
-    for mode, r in results.items():
-        print(f"{mode:12s} {r['cosim_median']:12.2f} s {r['direct_median']:8.2f} s {r['overhead']:12.2f}x {r['max_error_after_tf']:17.2e}")
-    a, e = results["adaptive"], results["experience"]
-    ratio_cosim = e["cosim_median"] / a["cosim_median"]
-    ratio_direct = e["direct_median"] / a["direct_median"]
-    print(f"experience / adaptive: co-simulation {ratio_cosim:.3f}, direct {ratio_direct:.3f} "
-          f"(paper: 83.67 / 97.62 = 0.857; target <= 0.86)")
-    print(f"targets: co-simulation <= 15 s (adaptive: {a['cosim_median']:.1f} s), FMI overhead <= 2 "
-          f"(adaptive {a['overhead']:.2f}, experience {e['overhead']:.2f})")
+                   for mode in ("adaptive", "experience", "as_shipped")}
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        results["ratios"] = {"experience_over_adaptive_cosim": ratio_cosim, "experience_over_adaptive_direct": ratio_direct}
-        args.json.write_text(json.dumps(results, indent=2))
+        print(json.dumps(results))
+    else:
+        report(results, args.repeat, args.stop_time)
 
 
 if __name__ == "__main__":

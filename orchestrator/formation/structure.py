@@ -12,7 +12,8 @@
 and the weight exchange as one function: an
 :class:`~orchestrator.master.functions.AdjacencySum` ``W_sum_i = sum_k a_ik W_hat_k`` over
 the graph, fed by every controller's ``W_hat`` (gated by its ``broadcasts`` counter when the
-FMU has one) and feeding every controller's ``W_sum``. The FMUs never see the graph.
+FMU has one) and feeding every controller's ``W_sum``, through the pointer variables
+``W_hat.base.*`` / ``W_sum.base.*`` when the FMU has them. The FMUs never see the graph.
 
 The :class:`Formation` it returns also answers what the generic master must not know:
 the Gauss-Seidel order, which outputs to record, the tracking monitor, the initial-funnel
@@ -63,6 +64,10 @@ RECORDED = {
 
 #: Integer output of a controller counting the changes of its W_hat outputs (gates the exchange).
 REVISION = "broadcasts"
+
+#: OSMP-style pointer variables of a controller for its W_hat outputs and W_sum inputs
+#: (auh_formation.pointer_ports); the master uses them within its process when the FMU has them.
+BINARY = ("W_hat", "W_sum")
 
 
 def vector(name: str, n: int = DOF) -> list[str]:
@@ -219,15 +224,18 @@ def _add_exchange(structure: SystemStructure, agents, A: np.ndarray, nodes: int,
     """The weight exchange as one :class:`AdjacencySum` function (see the module docstring)."""
     out_names, in_names = weight_ports(nodes)
     revision = REVISION if any(v.name == REVISION and v.causality == "output" for v in md.modelVariables) else None
+    outputs, inputs = (prefix if f"{prefix}.base.lo" in {v.name for v in md.modelVariables} else None
+                       for prefix in BINARY)
     if not A.any():  # nobody listens: every W_sum stays at its start value 0
         return
     structure.functions.append(AdjacencySum(EXCHANGE, A, DOF * nodes, period))
     for k, agent in enumerate(agents):
         if A[:, k].any():  # somebody receives from k (else its 1,200 values need not be read)
             structure.function_inputs.append(FunctionInput(agent.controller, tuple(out_names), EXCHANGE, f"in[{k}]",
-                                                           revision))
+                                                           revision, binary=outputs))
         if A[k].any():
-            structure.function_outputs.append(FunctionOutput(EXCHANGE, f"out[{k}]", agent.controller, tuple(in_names)))
+            structure.function_outputs.append(FunctionOutput(EXCHANGE, f"out[{k}]", agent.controller, tuple(in_names),
+                                                             binary=inputs))
 
 
 def check_ports(role: str, fmu: Path, md) -> None:

@@ -5,6 +5,8 @@ Time is ``t_k = start + k h`` (no accumulated drift). Each macro step ``k``:
 1. **Functions** due at this step (``k % period == 0``) read their inputs (the outputs at
    ``t_k``; a connection with a revision counter only when the counter moved), calculate,
    and write the outputs that changed. Every function sees the outputs of the same instant.
+   A connection declared ``binary`` (OSMP-style pointer variables) moves the values through
+   the FMU's buffer or the port's own (attached once) instead of fmi2GetReal / fmi2SetReal.
 2. **Stepping**:
 
    * ``jacobi``: every simulator reads its inputs (the outputs at ``t_k``), then all step;
@@ -21,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .slave import RealBlock, Slave
+from .slave import BinaryBlock, RealBlock, Slave
 from .structure import StructureError, SystemStructure
 
 METHODS = ("jacobi", "gauss-seidel")
@@ -52,6 +54,35 @@ class _FunctionInput:
             self.seen = count
         self.buffer[:] = self.source.get(t)
         return True
+
+
+class _FunctionOutput:
+    """A slice of a function port -> simulator inputs: Real variables, or an attached binary input.
+
+    With ``binary`` (a :class:`BinaryBlock` whose buffer *is* the port slice) the target gets
+    the slice's address the first time the port is written and reads it at every doStep
+    from then on, so a write costs nothing. It then sees every change of the buffer, also
+    of an output the function did not report: a function reports every output it changes.
+    """
+
+    def __init__(self, port: str, values: np.ndarray, target: RealBlock | None, binary: BinaryBlock | None):
+        self.port, self.values, self.target, self.binary = port, values, target, binary
+        self.attached = False
+
+    def __call__(self, t: float) -> None:
+        if self.binary is None:
+            self.target.set(t, self.values)
+        elif not self.attached:  # before, the target keeps its Real inputs' values
+            self.binary.attach(t)
+            self.attached = True
+
+
+def _binary_block(slave: Slave, prefix: str, variables, values: np.ndarray | None = None) -> BinaryBlock:
+    """The OSMP binary variable ``prefix`` of ``slave`` standing for these Real variables."""
+    if f"{prefix}.base.lo" not in slave.variables:
+        raise StructureError(f"{slave.name}: no binary variable {prefix}.base.lo/.base.hi/.size for "
+                             f"{variables[0]}..{variables[-1]}")
+    return BinaryBlock(slave, prefix, len(variables), values, variables)
 
 
 class FixedStepAlgorithm:
@@ -93,15 +124,23 @@ class FixedStepAlgorithm:
                                                      slaves[c.target].block(c.target_variables)))
         self.functions = []
         for f in structure.functions:
-            inputs = [_FunctionInput(slaves[c.source].block(c.source_variables),
-                                     f.port(c.port)[c.offset:c.offset + len(c.source_variables)], c.port,
-                                     slaves[c.source].integer_reader(c.revision) if c.revision else None)
-                      for c in structure.function_inputs if c.function == f.name]
-            outputs = [(c.port, f.port(c.port)[c.offset:c.offset + len(c.target_variables)],
-                        slaves[c.target].block(c.target_variables))
-                       for c in structure.function_outputs if c.function == f.name]
+            inputs = [self._input(c, f) for c in structure.function_inputs if c.function == f.name]
+            outputs = [self._output(c, f) for c in structure.function_outputs if c.function == f.name]
             gated = all(i.revision is not None for i in inputs)
             self.functions.append((f, inputs, outputs, gated))
+
+    def _input(self, c, f) -> _FunctionInput:
+        slave = self.slaves[c.source]
+        names = c.source_variables
+        source = _binary_block(slave, c.binary, names) if c.binary else slave.block(names)
+        return _FunctionInput(source, f.port(c.port)[c.offset:c.offset + len(names)], c.port,
+                              slave.integer_reader(c.revision) if c.revision else None)
+
+    def _output(self, c, f) -> _FunctionOutput:
+        slave = self.slaves[c.target]
+        values = f.port(c.port)[c.offset:c.offset + len(c.target_variables)]
+        binary = _binary_block(slave, c.binary, c.target_variables, values) if c.binary else None
+        return _FunctionOutput(c.port, values, None if binary else slave.block(c.target_variables), binary)
 
     def initialize(self, t0: float) -> None:
         """Propagate the connections once, in stepping order (all simulators in Initialization Mode)."""
@@ -117,9 +156,9 @@ class FixedStepAlgorithm:
                 continue
             changed = {i.port for i in inputs if i(t)}
             written = f.calculate(t, changed if gated else None)
-            for port, values, target in outputs:
-                if written is None or port in written:
-                    target.set(t, values)
+            for output in outputs:
+                if written is None or output.port in written:
+                    output(t)
         slaves, incoming, h = self.slaves, self.incoming, self.h
         if self.method == "gauss-seidel":
             for name in self.order:

@@ -80,6 +80,14 @@ class SimulationError(RuntimeError):
         self.instance, self.time = instance, time
 
 
+def check_finite(instance: str, names, values: np.ndarray, t: float) -> None:
+    """Raise :class:`SimulationError` naming the first non-finite of ``values`` (``names``: one name each)."""
+    if not math.isfinite(values.sum()):  # one cheap test; find the culprit only if it fails
+        bad = np.flatnonzero(~np.isfinite(values))
+        if bad.size:  # (a sum of finite values can overflow too)
+            raise SimulationError(f"{instance}.{names[bad[0]]} is not finite ({values[bad[0]]}) at t = {t:.6g} s", instance, t)
+
+
 class RealBlock:
     """A fixed list of Real variables of one instance with its own value buffer.
 
@@ -104,11 +112,7 @@ class RealBlock:
         status = slave.get_real(slave.component, self.vr, self.n, self.ptr)
         if status > 1:
             slave.fail(f"fmi2GetReal({self.names[0]}..{self.names[-1]})", status, t)
-        if not math.isfinite(self.values.sum()):  # one cheap test; find the culprit only if it fails
-            bad = np.flatnonzero(~np.isfinite(self.values))
-            if bad.size:  # (a sum of finite values can overflow too)
-                raise SimulationError(f"{slave.name}.{self.names[bad[0]]} is not finite ({self.values[bad[0]]}) at "
-                                      f"t = {t:.6g} s", slave.name, t)
+        check_finite(slave.name, self.names, self.values, t)
         self.version = slave.version
         return self.values
 
@@ -292,12 +296,15 @@ class BinaryBlock:
       while attached); :meth:`attach` hands its address to the FMU once (one
       fmi2SetInteger), after which the master only updates :attr:`values` in place before
       each doStep. :meth:`detach` switches the FMU back to its Real ports.
+
+    ``names`` (optional) are the Real variables the buffer stands for, named in errors.
     """
 
     SUFFIXES = ("base.lo", "base.hi", "size")
 
-    def __init__(self, slave: Slave, name: str, count: int, values: np.ndarray | None = None):
+    def __init__(self, slave: Slave, name: str, count: int, values: np.ndarray | None = None, names=None):
         self.slave, self.name, self.count = slave, name, count
+        self.names = list(names) if names is not None else [f"{name}[{i}]" for i in range(count)]  # for errors
         refs = [slave.reference(f"{name}.{s}", "Integer") for s in self.SUFFIXES]
         self.causality = slave.variables[f"{name}.base.lo"].causality
         self.vr = (fmi2ValueReference * 3)(*refs)
@@ -325,6 +332,7 @@ class BinaryBlock:
                 self.values = float64_view(address, size)
                 self.values.flags.writeable = False  # the FMU's memory: read only
                 self._key = (address, size)
+            check_finite(slave.name, self.names, self.values, t)  # as RealBlock.get
             self.version = slave.version
         return self.values
 

@@ -49,6 +49,12 @@ class FunctionInput:
     ``revision`` optionally names an Integer output of the source that counts the changes
     of these variables (e.g. a broadcast counter): the master then transfers them only
     when it has changed, and tells the function which inputs are new.
+
+    ``binary`` optionally names the prefix of an ASAM OSMP-style notional binary variable
+    of the source (Integers ``<binary>.base.lo``, ``.base.hi``, ``.size``: a float64 buffer
+    holding exactly these variables, in this order, valid within one process). The master
+    then reads the values from that buffer (:class:`~orchestrator.master.slave.BinaryBlock`)
+    instead of through fmi2GetReal; exports and other hosts keep the Real variables.
     """
 
     source: str
@@ -57,17 +63,24 @@ class FunctionInput:
     port: str
     revision: str | None = None
     offset: int = 0  # first element of the port (OSP-IS connects single signals of a vector port)
+    binary: str | None = None
 
 
 @dataclass(frozen=True)
 class FunctionOutput:
-    """An output port of a function feeding simulator inputs."""
+    """An output port of a function feeding simulator inputs.
+
+    ``binary`` as in :class:`FunctionInput`, on the target's input side: the master hands
+    the target the address of the port's own buffer once, and the target reads it at each
+    doStep, so nothing is set per step (the buffer changes only when the function runs).
+    """
 
     function: str
     port: str
     target: str
     target_variables: tuple[str, ...]
     offset: int = 0
+    binary: str | None = None
 
 
 @dataclass

@@ -1,0 +1,78 @@
+"""The master's binary (OSMP pointer) transfer of a function's ports (issue 12, phase 2).
+
+The formation declares the controllers' ``W_hat.base.*`` / ``W_sum.base.*`` pointer variables
+on the weight exchange; the master then reads ``W_hat`` through a view of the FMU's buffer
+and hands each controller its row of ``Y = A X`` once. The reference is the same run with
+the Real ports (the declaration switched off): every recorded value equal, bit for bit, and
+no ``W_sum`` Real value set once attached.
+"""
+
+import tomllib
+
+import numpy as np
+import pytest
+import tomlw
+
+from conftest import ROOT
+from orchestrator.formation import structure as formation_structure
+from orchestrator.master.slave import RealBlock
+from orchestrator.runner import prepare, run_scenario
+from orchestrator.formation.scenario import load_scenario
+
+pytestmark = pytest.mark.scenario
+
+TRIGGER = {"trigger_abs": 1e-4, "trigger_rel": 0.05, "min_interval": 0.05}  # as tests/test_direct.py
+
+
+def scenario_file(tmp_path, algorithm: str, trigger: dict):
+    raw = tomllib.loads((ROOT / "scenarios" / "two_auh.toml").read_text())
+    raw["simulation"].update(stop_time=2.0, algorithm=algorithm)
+    raw["controller"]["parameters"].update(trigger)
+    path = tmp_path / "s.toml"
+    path.write_text(tomlw.dumps(raw))
+    return path
+
+
+def counted_run(path, out_dir, monkeypatch):
+    """Run a scenario; returns its results table and the number of fmi2SetReal calls on W_sum ports."""
+    calls = []
+    real_set = RealBlock.set
+
+    def counting_set(block, t, values=None):
+        if block.names[0].startswith("W_sum"):
+            calls.append(t)
+        real_set(block, t, values)
+
+    monkeypatch.setattr(RealBlock, "set", counting_set)
+    result = run_scenario(path, out_dir)
+    monkeypatch.setattr(RealBlock, "set", real_set)
+    assert result.summary["error"] is None, result.summary["error"]
+    return result.table(), len(calls)
+
+
+def test_formation_declares_the_pointer_variables(tmp_path):
+    form = prepare(load_scenario(scenario_file(tmp_path, "jacobi", {})))
+    assert [c.binary for c in form.structure.function_inputs] == ["W_hat", "W_hat"]
+    assert [c.binary for c in form.structure.function_outputs] == ["W_sum", "W_sum"]
+
+
+@pytest.mark.parametrize(
+    "algorithm, trigger",
+    [
+        ("gauss-seidel", {}),
+        ("jacobi", {}),
+        ("gauss-seidel", TRIGGER),  # sparse broadcasts: some rows of Y recomputed but not reported
+        ("jacobi", TRIGGER),
+    ],
+    ids=["gauss-seidel", "jacobi", "gauss-seidel-triggered", "jacobi-triggered"],
+)
+def test_pointer_exchange_equals_the_real_ports(tmp_path, monkeypatch, algorithm, trigger):
+    path = scenario_file(tmp_path, algorithm, trigger)
+    pointer, pointer_sets = counted_run(path, tmp_path / "pointer", monkeypatch)
+    with monkeypatch.context() as m:
+        m.setattr(formation_structure, "BINARY", ("no_such_binary", "no_such_binary"))  # -> the Real ports
+        real, real_sets = counted_run(path, tmp_path / "real", monkeypatch)
+    assert pointer_sets == 0 and real_sets > 0, (pointer_sets, real_sets)
+    assert list(pointer) == list(real)
+    for name in real:
+        np.testing.assert_array_equal(pointer[name], real[name], err_msg=name)

@@ -122,7 +122,8 @@ class PortMap:
 
     def __init__(self, slave):
         self.slave = slave
-        self._blocks: dict[int, tuple[list[int], np.ndarray, object]] = {}
+        self._blocks: dict[int, tuple[list[int], np.ndarray, object, bool]] = {}  # refs, array, refresh, settable
+        self._plans: dict[tuple[int, ...], list | None] = {}  # value-reference list -> whole blocks, or None
         self._arrays: dict[str, np.ndarray] = {}
         self._parameters: list[str] = []
         self._scalars: list[str] = []  # slave attributes behind scalar variables
@@ -167,7 +168,7 @@ class PortMap:
                 ),
                 nested=False,
             )
-        self._blocks[first] = (list(range(first, first + n)), array, refresh)
+        self._blocks[first] = (list(range(first, first + n)), array, refresh, causality != OUTPUT)
         self._arrays[name] = array
         if causality == PARAMETER:
             self._parameters.append(name)
@@ -207,12 +208,35 @@ class PortMap:
         return {n: self._arrays[n].copy() if n in self._arrays else getattr(self.slave, n) for n in self._parameters}
 
     # -- bulk access --------------------------------------------------------------
+    def _plan(self, vrs: list[int]) -> list | None:
+        """The vector blocks whose value references, in order, are exactly ``vrs``, or None.
+
+        A master reads or writes several vectors in one call (e.g. ``eta_d`` and
+        ``eta_d_dot``); per-value access checks each variable's type and costs several
+        times more. Cached per list: a master repeats the same calls every step.
+        """
+        key = tuple(vrs)
+        if key not in self._plans:
+            plan, pos = [], 0
+            while pos < len(vrs):
+                block = self._blocks.get(vrs[pos])
+                if block is None or vrs[pos:pos + len(block[0])] != block[0]:
+                    plan = None
+                    break
+                plan.append(block)
+                pos += len(block[0])
+            self._plans[key] = plan or None
+        return self._plans[key]
+
     def get_real(self, vrs: list[int]) -> list[float]:
-        block = self._blocks.get(vrs[0]) if vrs else None
-        if block is not None and vrs == block[0]:
-            if block[2] is not None:
-                block[2]()
-            return block[1].tolist()
+        plan = self._plan(vrs)
+        if plan is not None:
+            out = []
+            for _, array, refresh, _ in plan:
+                if refresh is not None:
+                    refresh()
+                out += array.tolist()
+            return out
         variables = self.slave.vars
         out = []
         for vr in vrs:
@@ -223,9 +247,12 @@ class PortMap:
         return out
 
     def set_real(self, vrs: list[int], values: list[float]) -> None:
-        block = self._blocks.get(vrs[0]) if vrs else None
-        if block is not None and vrs == block[0]:
-            block[1][:] = values
+        plan = self._plan(vrs)
+        if plan is not None and all(block[3] for block in plan):  # else: per value, which names the output
+            pos = 0
+            for refs, array, _, _ in plan:
+                array[:] = values[pos:pos + len(refs)]
+                pos += len(refs)
             return
         variables = self.slave.vars
         for vr, value in zip(vrs, values):

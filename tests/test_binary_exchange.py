@@ -76,3 +76,43 @@ def test_pointer_exchange_equals_the_real_ports(tmp_path, monkeypatch, algorithm
     assert list(pointer) == list(real)
     for name in real:
         np.testing.assert_array_equal(pointer[name], real[name], err_msg=name)
+
+
+def refs(inst, names):
+    return [inst.vars[n].valueReference for n in names]
+
+
+def names_of(*vectors):
+    return [f"{v}[{i}]" for v in vectors for i in range(1, 7)]
+
+
+@pytest.mark.fmu
+@pytest.mark.parametrize(
+    "inputs, outputs",
+    [
+        (("eta_d", "eta_d_dot"), ("tau", "e1")),  # the master's leader connection, the recorder's block
+        (("eta", "eta_d", "eta_d_dot"), ("e1", "beta", "z1", "z2", "x2_hat", "d_hat", "F_hat")),
+        (("eta_d_dot",), ("tau",)),  # one vector
+    ],
+)
+def test_several_vectors_in_one_call_equal_one_value_at_a_time(instance, inputs, outputs):
+    """One fmi2SetReal / fmi2GetReal over several port vectors (PortMap's block plan) against
+    per-variable calls (PortMap's per-value path)."""
+    inst = instance("formation_controller")
+    values = np.linspace(-0.05, 0.04, 6 * len(inputs))  # small: inside the initial funnel
+    inst.fmu.setReal(refs(inst, names_of(*inputs)), values.tolist())
+    np.testing.assert_array_equal([inst.get(n) for n in names_of(*inputs)], values)
+    inst.initialize()
+    inst.fmu.doStep(0.0, 0.01)
+    together = inst.fmu.getReal(refs(inst, names_of(*outputs)))
+    one_by_one = [inst.get(n) for n in names_of(*outputs)]
+    np.testing.assert_array_equal(together, one_by_one)
+    assert np.all(np.isfinite(together)) and np.any(np.asarray(together) != 0.0)
+
+
+@pytest.mark.fmu
+def test_setting_outputs_with_inputs_is_refused(instance):
+    inst = instance("formation_controller")
+    with pytest.raises(Exception):
+        inst.fmu.setReal(refs(inst, names_of("eta_d", "tau")), [0.0] * 12)
+    assert any("not a settable Real" in text for _, text in inst.messages), inst.messages

@@ -116,3 +116,21 @@ def test_setting_outputs_with_inputs_is_refused(instance):
     with pytest.raises(Exception):
         inst.fmu.setReal(refs(inst, names_of("eta_d", "tau")), [0.0] * 12)
     assert any("not a settable Real" in text for _, text in inst.messages), inst.messages
+
+
+@pytest.mark.fmu
+@pytest.mark.parametrize("side", ["input", "output"])
+def test_a_binary_variable_the_fmu_lacks_is_a_structure_error(fmus, side):
+    from orchestrator.master.algorithm import FixedStepAlgorithm
+    from orchestrator.master.execution import Execution
+    from orchestrator.master.functions import VectorSum
+    from orchestrator.master.structure import FunctionInput, FunctionOutput, Simulator, StructureError, SystemStructure
+
+    eta, tau = tuple(f"eta[{i}]" for i in range(1, 7)), tuple(f"tau[{i}]" for i in range(1, 7))
+    structure = SystemStructure(
+        [Simulator("plant", fmus["auh_plant"])], functions=[VectorSum("sum", 1, 6)],
+        function_inputs=[FunctionInput("plant", eta, "sum", "in[0]", binary="eta" if side == "input" else None)],
+        function_outputs=[FunctionOutput("sum", "out", "plant", tau, binary="tau" if side == "output" else None)])
+    with Execution(structure, FixedStepAlgorithm(0.01)) as execution:
+        with pytest.raises(StructureError, match=r"plant: no binary variable (eta|tau)\.base\.lo"):
+            execution.initialize()

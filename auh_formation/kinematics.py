@@ -80,28 +80,22 @@ def J(eta: np.ndarray, theta_limit: float = THETA_LIMIT) -> np.ndarray:
     return np.array([R[0] + z, R[1] + z, R[2] + z, z + T[0], z + T[1], z + T[2]])
 
 
-def pose_rate(eta, nu, theta_limit: float = THETA_LIMIT) -> list[float]:
-    """``eta_dot = J(eta) nu`` on plain floats (the plant's hot path; same rows as :func:`J`)."""
-    phi, theta = eta[3], eta[4]
-    R = _rzyx_rows(phi, theta, eta[5])
-    T = _tzyx_rows(phi, theta, theta_limit)
-    u, v, w, p, q, r = nu
-    return [R[0][0] * u + R[0][1] * v + R[0][2] * w, R[1][0] * u + R[1][1] * v + R[1][2] * w,
-            R[2][0] * u + R[2][1] * v + R[2][2] * w, p + T[0][1] * q + T[0][2] * r,
-            T[1][1] * q + T[1][2] * r, T[2][1] * q + T[2][2] * r]
-
-
 def body_rate(eta, eta_dot, theta_limit: float = THETA_LIMIT) -> list[float]:
-    """``nu = J(eta)^-1 eta_dot`` on plain floats (same rows as :func:`J_inv`)."""
-    phi, theta = eta[3], eta[4]
+    """``nu = J(eta)^-1 eta_dot`` on plain floats (same entries as :func:`J_inv`: ``R'`` and ``T^-1``).
+
+    Written out instead of indexing :func:`_rzyx_rows` (the same products in the same order,
+    so the same floats): the controller calls it every step.
+    """
+    phi, theta, psi = eta[3], eta[4], eta[5]
     check_pitch(theta, theta_limit)
-    R = _rzyx_rows(phi, theta, eta[5])
     cphi, sphi = math.cos(phi), math.sin(phi)
     cth, sth = math.cos(theta), math.sin(theta)
+    cpsi, spsi = math.cos(psi), math.sin(psi)
     a, b, c, d, e, f = eta_dot
-    return [R[0][0] * a + R[1][0] * b + R[2][0] * c, R[0][1] * a + R[1][1] * b + R[2][1] * c,
-            R[0][2] * a + R[1][2] * b + R[2][2] * c, d - sth * f,
-            cphi * e + cth * sphi * f, -sphi * e + cth * cphi * f]
+    return [cpsi * cth * a + spsi * cth * b + -sth * c,
+            (-spsi * cphi + cpsi * sth * sphi) * a + (cpsi * cphi + sphi * sth * spsi) * b + cth * sphi * c,
+            (spsi * sphi + cpsi * cphi * sth) * a + (-cpsi * sphi + sth * spsi * cphi) * b + cth * cphi * c,
+            d - sth * f, cphi * e + cth * sphi * f, -sphi * e + cth * cphi * f]
 
 
 def J_inv(eta: np.ndarray, theta_limit: float = THETA_LIMIT) -> np.ndarray:

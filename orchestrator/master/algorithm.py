@@ -5,6 +5,8 @@ Time is ``t_k = start + k h`` (no accumulated drift). Each macro step ``k``:
 1. **Functions** due at this step (``k % period == 0``) read their inputs (the outputs at
    ``t_k``; a connection with a revision counter only when the counter moved), calculate,
    and write the outputs that changed. Every function sees the outputs of the same instant.
+   A connection declared ``binary`` (OSMP-style pointer variables) moves the values through
+   the FMU's buffer or the port's own (attached once) instead of fmi2GetReal / fmi2SetReal.
 2. **Stepping**:
 
    * ``jacobi``: every simulator reads its inputs (the outputs at ``t_k``), then all step;
@@ -21,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .slave import RealBlock, Slave
+from .slave import BinaryBlock, RealBlock, Slave
 from .structure import StructureError, SystemStructure
 
 METHODS = ("jacobi", "gauss-seidel")
@@ -52,6 +54,35 @@ class _FunctionInput:
             self.seen = count
         self.buffer[:] = self.source.get(t)
         return True
+
+
+class _FunctionOutput:
+    """A slice of a function port -> simulator inputs: Real variables, or an attached binary input.
+
+    With ``binary`` (a :class:`BinaryBlock` whose buffer *is* the port slice) the target gets
+    the slice's address the first time the port is written and reads it at every doStep
+    from then on, so a write costs nothing. It then sees every change of the buffer, also
+    of an output the function did not report: a function reports every output it changes.
+    """
+
+    def __init__(self, port: str, values: np.ndarray, target: RealBlock | None, binary: BinaryBlock | None):
+        self.port, self.values, self.target, self.binary = port, values, target, binary
+        self.attached = False
+
+    def __call__(self, t: float) -> None:
+        if self.binary is None:
+            self.target.set(t, self.values)
+        elif not self.attached:  # before, the target keeps its Real inputs' values
+            self.binary.attach(t)
+            self.attached = True
+
+
+def _binary_block(slave: Slave, prefix: str, variables, values: np.ndarray | None = None) -> BinaryBlock:
+    """The OSMP binary variable ``prefix`` of ``slave`` standing for these Real variables."""
+    if f"{prefix}.base.lo" not in slave.variables:
+        raise StructureError(f"{slave.name}: no binary variable {prefix}.base.lo/.base.hi/.size for "
+                             f"{variables[0]}..{variables[-1]}")
+    return BinaryBlock(slave, prefix, len(variables), values, variables)
 
 
 class FixedStepAlgorithm:
@@ -87,11 +118,16 @@ class FixedStepAlgorithm:
             raise StructureError(f"algorithm order {order} must name every simulator once: {sorted(slaves)}")
         self.order = order
         self.slaves = slaves
+
         def block(name, variables):
             return slaves[name].block(list(variables))
 
+        def binary(name, prefix, variables, values=None):
+            return _binary_block(slaves[name], prefix, list(variables), values)
+
         self.incoming = resolve_connections(structure, block, slaves)
-        self.functions = resolve_functions(structure, block, lambda name, variable: slaves[name].integer_reader(variable))
+        self.functions = resolve_functions(structure, block, lambda name, variable: slaves[name].integer_reader(variable),
+                                           binary)
 
     def initialize(self, t0: float) -> None:
         """Propagate the connections once, in stepping order (all simulators in Initialization Mode)."""
@@ -121,23 +157,35 @@ def propagate(order: list[str], incoming: dict, t: float) -> None:
             transfer(t)
 
 
-def resolve_functions(structure: SystemStructure, block, integer) -> list[tuple]:
+def resolve_functions(structure: SystemStructure, block, integer, binary=None) -> list[tuple]:
     """``(function, inputs, outputs, gated)`` per function of the structure.
 
     ``block(simulator, variables)`` gives the object a connection reads or writes
     (``get(t)``/``set(t, values)``), ``integer(simulator, variable)`` a revision reader
     ``read(t)``; in one process they are the slaves' own, in
     :mod:`orchestrator.master.parallel` shared-memory views of other processes' slaves.
+    ``binary(simulator, prefix, variables, values=None)`` gives the OSMP binary variable of a
+    connection that declares one (in one process only: a pointer is valid in its own process);
+    without it such connections use their Real variables.
     """
     functions = []
     for f in structure.functions:
-        inputs = [_FunctionInput(block(c.source, c.source_variables),
-                                 f.port(c.port)[c.offset:c.offset + len(c.source_variables)], c.port,
-                                 integer(c.source, c.revision) if c.revision else None)
-                  for c in structure.function_inputs if c.function == f.name]
-        outputs = [(c.port, f.port(c.port)[c.offset:c.offset + len(c.target_variables)],
-                    block(c.target, c.target_variables))
-                   for c in structure.function_outputs if c.function == f.name]
+        inputs = []
+        for c in structure.function_inputs:
+            if c.function != f.name:
+                continue
+            source = (binary(c.source, c.binary, c.source_variables) if c.binary and binary
+                      else block(c.source, c.source_variables))
+            inputs.append(_FunctionInput(source, f.port(c.port)[c.offset:c.offset + len(c.source_variables)], c.port,
+                                         integer(c.source, c.revision) if c.revision else None))
+        outputs = []
+        for c in structure.function_outputs:
+            if c.function != f.name:
+                continue
+            values = f.port(c.port)[c.offset:c.offset + len(c.target_variables)]
+            pointer = binary(c.target, c.binary, c.target_variables, values) if c.binary and binary else None
+            outputs.append(_FunctionOutput(c.port, values, None if pointer else block(c.target, c.target_variables),
+                                           pointer))
         gated = all(i.revision is not None for i in inputs)
         functions.append((f, inputs, outputs, gated))
     return functions
@@ -150,9 +198,9 @@ def calculate_functions(functions: list[tuple], k: int, t: float) -> None:
             continue
         changed = {i.port for i in inputs if i(t)}
         written = f.calculate(t, changed if gated else None)
-        for port, values, target in outputs:
-            if written is None or port in written:
-                target.set(t, values)
+        for output in outputs:
+            if written is None or output.port in written:
+                output(t)
 
 
 def step_simulators(method: str, order: list[str], incoming: dict, slaves: dict, t: float, h: float) -> None:

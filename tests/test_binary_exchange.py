@@ -1,0 +1,136 @@
+"""The master's binary (OSMP pointer) transfer of a function's ports (issue 12, phase 2).
+
+The formation declares the controllers' ``W_hat.base.*`` / ``W_sum.base.*`` pointer variables
+on the weight exchange; the master then reads ``W_hat`` through a view of the FMU's buffer
+and hands each controller its row of ``Y = A X`` once. The reference is the same run with
+the Real ports (the declaration switched off): every recorded value equal, bit for bit, and
+no ``W_sum`` Real value set once attached.
+"""
+
+import tomllib
+
+import numpy as np
+import pytest
+import tomlw
+
+from conftest import ROOT
+from orchestrator.formation import structure as formation_structure
+from orchestrator.master.slave import RealBlock
+from orchestrator.runner import prepare, run_scenario
+from orchestrator.formation.scenario import load_scenario
+
+pytestmark = pytest.mark.scenario
+
+TRIGGER = {"trigger_abs": 1e-4, "trigger_rel": 0.05, "min_interval": 0.05}  # as tests/test_direct.py
+
+
+def scenario_file(tmp_path, algorithm: str, trigger: dict):
+    raw = tomllib.loads((ROOT / "scenarios" / "two_auh.toml").read_text())
+    raw["simulation"].update(stop_time=2.0, algorithm=algorithm)
+    raw["controller"]["parameters"].update(trigger)
+    path = tmp_path / "s.toml"
+    path.write_text(tomlw.dumps(raw))
+    return path
+
+
+def counted_run(path, out_dir, monkeypatch):
+    """Run a scenario; returns its results table and the number of fmi2SetReal calls on W_sum ports."""
+    calls = []
+    real_set = RealBlock.set
+
+    def counting_set(block, t, values=None):
+        if block.names[0].startswith("W_sum"):
+            calls.append(t)
+        real_set(block, t, values)
+
+    monkeypatch.setattr(RealBlock, "set", counting_set)
+    result = run_scenario(path, out_dir)
+    monkeypatch.setattr(RealBlock, "set", real_set)
+    assert result.summary["error"] is None, result.summary["error"]
+    return result.table(), len(calls)
+
+
+def test_formation_declares_the_pointer_variables(tmp_path):
+    form = prepare(load_scenario(scenario_file(tmp_path, "jacobi", {})))
+    assert [c.binary for c in form.structure.function_inputs] == ["W_hat", "W_hat"]
+    assert [c.binary for c in form.structure.function_outputs] == ["W_sum", "W_sum"]
+
+
+@pytest.mark.parametrize(
+    "algorithm, trigger",
+    [
+        ("gauss-seidel", {}),
+        ("jacobi", {}),
+        ("gauss-seidel", TRIGGER),  # sparse broadcasts: some rows of Y recomputed but not reported
+        ("jacobi", TRIGGER),
+    ],
+    ids=["gauss-seidel", "jacobi", "gauss-seidel-triggered", "jacobi-triggered"],
+)
+def test_pointer_exchange_equals_the_real_ports(tmp_path, monkeypatch, algorithm, trigger):
+    path = scenario_file(tmp_path, algorithm, trigger)
+    pointer, pointer_sets = counted_run(path, tmp_path / "pointer", monkeypatch)
+    with monkeypatch.context() as m:
+        m.setattr(formation_structure, "BINARY", ("no_such_binary", "no_such_binary"))  # -> the Real ports
+        real, real_sets = counted_run(path, tmp_path / "real", monkeypatch)
+    assert pointer_sets == 0 and real_sets > 0, (pointer_sets, real_sets)
+    assert list(pointer) == list(real)
+    for name in real:
+        np.testing.assert_array_equal(pointer[name], real[name], err_msg=name)
+
+
+def refs(inst, names):
+    return [inst.vars[n].valueReference for n in names]
+
+
+def names_of(*vectors):
+    return [f"{v}[{i}]" for v in vectors for i in range(1, 7)]
+
+
+@pytest.mark.fmu
+@pytest.mark.parametrize(
+    "inputs, outputs",
+    [
+        (("eta_d", "eta_d_dot"), ("tau", "e1")),  # the master's leader connection, the recorder's block
+        (("eta", "eta_d", "eta_d_dot"), ("e1", "beta", "z1", "z2", "x2_hat", "d_hat", "F_hat")),
+        (("eta_d_dot",), ("tau",)),  # one vector
+    ],
+)
+def test_several_vectors_in_one_call_equal_one_value_at_a_time(instance, inputs, outputs):
+    """One fmi2SetReal / fmi2GetReal over several port vectors (PortMap's block plan) against
+    per-variable calls (PortMap's per-value path)."""
+    inst = instance("formation_controller")
+    values = np.linspace(-0.05, 0.04, 6 * len(inputs))  # small: inside the initial funnel
+    inst.fmu.setReal(refs(inst, names_of(*inputs)), values.tolist())
+    np.testing.assert_array_equal([inst.get(n) for n in names_of(*inputs)], values)
+    inst.initialize()
+    inst.fmu.doStep(0.0, 0.01)
+    together = inst.fmu.getReal(refs(inst, names_of(*outputs)))
+    one_by_one = [inst.get(n) for n in names_of(*outputs)]
+    np.testing.assert_array_equal(together, one_by_one)
+    assert np.all(np.isfinite(together)) and np.any(np.asarray(together) != 0.0)
+
+
+@pytest.mark.fmu
+def test_setting_outputs_with_inputs_is_refused(instance):
+    inst = instance("formation_controller")
+    with pytest.raises(Exception):
+        inst.fmu.setReal(refs(inst, names_of("eta_d", "tau")), [0.0] * 12)
+    assert any("not a settable Real" in text for _, text in inst.messages), inst.messages
+
+
+@pytest.mark.fmu
+@pytest.mark.parametrize("side", ["input", "output"])
+def test_a_binary_variable_the_fmu_lacks_is_a_structure_error(fmus, side):
+    from orchestrator.master.algorithm import FixedStepAlgorithm
+    from orchestrator.master.execution import Execution
+    from orchestrator.master.functions import VectorSum
+    from orchestrator.master.structure import FunctionInput, FunctionOutput, Simulator, StructureError, SystemStructure
+
+    eta, tau = tuple(f"eta[{i}]" for i in range(1, 7)), tuple(f"tau[{i}]" for i in range(1, 7))
+    structure = SystemStructure(
+        [Simulator("plant", fmus["auh_plant"])], functions=[VectorSum("sum", 1, 6)],
+        function_inputs=[FunctionInput("plant", eta, "sum", "in[0]", binary="eta" if side == "input" else None)],
+        function_outputs=[FunctionOutput("sum", "out", "plant", tau, binary="tau" if side == "output" else None)])
+    with Execution(structure, FixedStepAlgorithm(0.01)) as execution:
+        with pytest.raises(StructureError, match=r"plant: no binary variable (eta|tau)\.base\.lo"):
+            execution.initialize()

@@ -25,7 +25,6 @@ import auh_formation
 from auh_formation.files import atomic_write_text
 
 from .formation.fmu_files import check_fmu_file
-from .formation.network import require_ideal
 from .formation.scenario import Scenario, ScenarioError, load_scenario
 from .formation.structure import Formation, formation
 from .master.execution import Execution, Outcome, read_descriptions
@@ -145,7 +144,6 @@ def run_scenario(scenario: Scenario | str | Path, out_dir: str | Path | None = N
         scenario = scenario.with_stop_time(stop_time)
     folder = RunFolder(out_dir if out_dir is not None else fresh_path(default_run_dir(scenario.name)), overwrite,
                        "--out" if out_dir is not None else "out_dir")
-    require_ideal(scenario, "the co-simulation master")  # until the channel is a function of the master
     form = prepare(scenario, build_dir, log)  # bad input fails here, before any folder exists
     with staged(folder) as run_dir:  # the controllers write their experience files into the run folder
         form = formation(scenario, form.fmus, form.descriptions, run_dir)
@@ -171,19 +169,24 @@ def _run_formation(folder: RunFolder, run_dir: Path, form: Formation, progress, 
     """The body of :func:`run_scenario`, writing into the staging folder ``run_dir``."""
     scenario = form.scenario
     fmu_log = FmuLog(log)
-    monitors, figures = [], {"switch_time": None, "funnel_violations": None}
+    monitors, exchange, figures = [], [], {"switch_time": None, "funnel_violations": None}
+    network = None
     try:
         with Execution(form.structure, form.algorithm(), form.fmu_descriptions, fmu_log) as execution:
             def observers(ex):
                 monitors.append(form.monitor(ex))
-                return monitors
+                exchange.extend(m for m in [form.communication_monitor(ex)] if m is not None)
+                return monitors + exchange
 
             outcome, results = _execute(execution, run_dir, scenario.steps, scenario.output_every, form.recorded,
                                         form.check_initial_funnel, observers, progress, stop)
             figures = form.end_figures(execution)
+            if exchange:
+                exchange[0].write(run_dir / "communication.csv")
+                network = form.network_summary(execution, exchange[0])
     finally:
         fmu_log.write(run_dir / "fmu.log")
-    summary = summarize(form, outcome, monitors[0], figures)
+    summary = summarize(form, outcome, monitors[0], figures, network)
     summary["time_recorded"] = _last_time(results)
     return _publish(folder, run_dir, summary, outcome, results)
 
@@ -271,7 +274,9 @@ def _outcome_fields(outcome: Outcome, steps_planned: int, start_time: float) -> 
     }
 
 
-def summarize(form: Formation, outcome: Outcome, monitor, figures: dict) -> dict:
+def summarize(form: Formation, outcome: Outcome, monitor, figures: dict, network: dict | None = None) -> dict:
+    """summary.json of a scenario run; ``network`` (the weight exchange's counters and
+    consensus errors, :meth:`Formation.network_summary`) is added when given."""
     scenario = form.scenario
     switch, violations = figures["switch_time"], figures["funnel_violations"]
     agents = {}
@@ -296,6 +301,7 @@ def summarize(form: Formation, outcome: Outcome, monitor, figures: dict) -> dict
         "fmus": {role: {"path": str(path), "sha256": _sha256(path)} for role, path in form.fmus.items()},
         "versions": versions(),
         "units": "errors in m (DOF 1-3) and rad (DOF 4-6); times in s",
+        **({"network": network} if network is not None else {}),
     }
 
 

@@ -13,7 +13,9 @@ from numpy.testing import assert_allclose
 from conftest import ROOT
 from orchestrator.cli import main
 from orchestrator.formation.direct import run_direct
-from orchestrator.formation.network import Channel, GilbertElliott, consensus_error, require_ideal
+from orchestrator.formation.network import Channel, GilbertElliott, NetworkExchange, consensus_error, require_ideal
+from orchestrator.master.recorder import read_table
+from orchestrator.runner import run_scenario
 from orchestrator.formation.scenario import ScenarioError, load_scenario, parse_scenario
 
 PAPER = ROOT / "scenarios" / "paper_lozenge.toml"
@@ -351,7 +353,7 @@ def test_network_errors_exit_2_from_the_command_line(tmp_path, capsys, what, net
 
 def test_hosts_without_a_channel_refuse_a_non_ideal_network_by_name():
     require_ideal(scenario(), "this host")  # an ideal network passes
-    with pytest.raises(ScenarioError, match=r"paper_lozenge.toml: network: this host does not model a non-ideal"):
+    with pytest.raises(ScenarioError, match=r"paper_lozenge.toml: network: this host cannot model a non-ideal network.*auh-formation run"):
         require_ideal(scenario({"loss": 0.3}), "this host")
 
 
@@ -403,3 +405,123 @@ def test_lossy_scenario_still_tracks_and_loses_what_it_says():
     expected = 0.3 + 0.7 * 4000 / sent
     sigma = math.sqrt(0.3 * 0.7 / sent)
     assert abs(t["lost"] / sent - expected) < 5 * sigma
+
+
+# -- the channel as a function of the master (phase 2) ------------------------------------
+
+
+def test_network_exchange_delivers_delayed_messages_without_a_broadcast():
+    """delay = 2 periods, no loss; hand computation of which receivers change when, on the 4-cycle."""
+    sc = scenario({"delay": 2 * T})
+    f = NetworkExchange("x", sc.network, sc.adjacency, 3, T, 0.0)
+    A = sc.adjacency
+
+    def send(n, W, changed):
+        f.X[...] = W
+        return f.calculate(n * T, changed)
+
+    W0, W1 = labelled(0), labelled(1)
+    assert send(0, W0, {"in[0]", "in[1]", "in[2]", "in[3]"}) == {f"out[{i}]" for i in range(4)}  # the t0 sums
+    assert_allclose([f.port(f"out[{i}]") for i in range(4)], A @ W0, rtol=0, atol=0)
+    assert send(1, W1, {"in[0]"}) == set()  # auh1's message is in flight for two periods
+    assert send(2, W1, set()) == {f"out[{i}]" for i in range(4)}  # the t0 broadcasts arrive (same values)
+    assert send(3, W1, set()) == {"out[1]", "out[2]"}  # auh1's t1 message reaches auh2 and auh3
+    held = W0.copy()
+    held[0] = W1[0]  # auh2 and auh3 now hold auh1's t1 weights, the others' t0 weights
+    for i in (1, 2):
+        assert_allclose(f.port(f"out[{i}]"), A[i] @ held, rtol=0, atol=0)
+    assert not send(4, W1, set())  # nothing sent, nothing in flight: nothing written
+
+
+def test_the_master_calculates_a_gated_function_when_no_input_changed():
+    """The algorithm calls calculate at every due step, with an empty set when no counter moved."""
+    from orchestrator.master.algorithm import FixedStepAlgorithm, _FunctionInput
+
+    calls = []
+
+    class Recording(NetworkExchange):
+        def calculate(self, t, changed=None):
+            calls.append(set(changed))
+            return ()
+
+    class Block:
+        def get(self, t):
+            return np.zeros(3)
+
+    sc = scenario({"delay": T})
+    f = Recording("x", sc.network, sc.adjacency, 3, T, 0.0)
+    algorithm = FixedStepAlgorithm(T)
+    algorithm.slaves, algorithm.incoming, algorithm.order = {}, {}, []
+    counts = iter([1, 1, 2, 2])
+    algorithm.functions = [(f, [_FunctionInput(Block(), f.port("in[0]"), "in[0]", lambda t: next(counts))], [], True)]
+    for k in range(4):
+        algorithm.step(k)
+    assert calls == [{"in[0]"}, set(), {"in[0]"}, set()]
+
+
+def lossy_case(stop_time, trigger):
+    raw = tomllib.loads((ROOT / "scenarios" / "lossy_network.toml").read_text())
+    raw["simulation"]["stop_time"] = stop_time
+    raw["network"]["outages"][0].update(start=0.2, stop=0.4)  # the outage inside the short run
+    raw["controller"]["parameters"].update(trigger)
+    return raw
+
+
+def two_auh_case(stop_time, trigger, network):
+    raw = tomllib.loads((ROOT / "scenarios" / "two_auh.toml").read_text())
+    raw["simulation"]["stop_time"] = stop_time
+    raw["simulation"]["algorithm"] = "gauss-seidel"
+    raw["controller"]["parameters"].update(trigger, t_f=0.5, beta_inf=3.0)  # a funnel this short needs room
+    raw["learning"] = {"mode": "learn_then_experience", "window": [0.5, 1.2]}
+    if network is not None:
+        raw["network"] = network
+    return raw
+
+
+TRIGGER = {"trigger_abs": 1e-4, "trigger_rel": 0.05, "min_interval": 0.05}
+
+
+@pytest.mark.scenario
+@pytest.mark.parametrize(
+    "raw, switched",
+    [
+        (lossy_case(0.6, {}), False),
+        (lossy_case(0.6, TRIGGER), False),
+        (two_auh_case(1.5, {}, {"seed": 3, "loss": 0.4, "delay": 0.03}), True),
+        (two_auh_case(1.5, TRIGGER, None), True),
+    ],
+    ids=["lossy_network", "lossy_network-triggered", "two_auh-lossy-switch", "two_auh-ideal-triggered"],
+)
+def test_cosimulation_through_the_channel_equals_the_direct_run(tmp_path, raw, switched):
+    path = tmp_path / "s.toml"
+    path.write_text(tomlw.dumps(raw))
+    cosim = run_scenario(path, tmp_path / "run")
+    direct = run_direct(path, record=True)
+    assert cosim.exit_code == 0, cosim.summary["error"]
+    table = cosim.table()
+    names = list(cosim.summary["agents"])
+    for i, agent in enumerate(names):
+        eta = np.column_stack([table[f"{agent}_plant.eta[{j + 1}]"] for j in range(6)])
+        np.testing.assert_array_equal(eta, direct.history["eta"][:, i])  # bit for bit
+    network = cosim.summary["network"]
+    expected = direct.channel.counters(names)  # the direct run's own channel
+    assert network["ideal"] == ("network" not in raw)
+    if "network" in raw:  # the function's channel
+        assert network["agents"] == expected["agents"] and network["totals"] == expected["totals"]
+    else:  # the observer's count of the master's transfers against the direct run's channel
+        assert {n: a["broadcasts"] for n, a in network["agents"].items()} == \
+            {n: a["broadcasts"] for n, a in expected["agents"].items()}
+        assert network["totals"]["delivered"] == expected["totals"]["delivered"]
+    if switched:  # every AUH ends in experience mode: the consensus of W_bar, from the direct run's controllers
+        W_bar = np.array([c.W_bar for c in direct.controllers])
+        assert_allclose(network["consensus_error_experience"], consensus_error(W_bar), rtol=1e-12)
+    else:
+        assert network["consensus_error_experience"] is None and network["consensus_error"] is None  # t < t_f
+    if switched and not raw["controller"]["parameters"].get("trigger_rel"):
+        # without triggering the published weights are the weights in use: the direct run's history
+        t = direct.history["time"]
+        assert_allclose(network["consensus_error"], direct.history["consensus"][t > 0.5].max(), rtol=1e-12)
+    communication = read_table(cosim.run_dir / "communication.csv")
+    assert_allclose(communication["time"], direct.history["time"], atol=1e-12)
+    for agent in names:
+        assert communication[f"{agent}.broadcasts"][-1] == network["agents"][agent]["broadcasts"]

@@ -92,7 +92,8 @@ def run_direct(scenario: Scenario | str, record: bool = False) -> DirectResult:
     history = {"time": [], "eta": [], "eta_d": [], "F": [], "F_hat": [], "d_hat": [], "consensus": []} if record else None
     W_sum = [None] * len(controllers)
     channel = Channel(scenario.network, A, scenario.exchange_period, t0, published_weights(triggers, controllers))
-    carried = [0] * len(controllers)  # each trigger's broadcast count at the last exchange
+    counts = np.ones(len(controllers), dtype=np.int64)  # each controller FMU's `broadcasts` output
+    carried = None  # the counts the master read at the last exchange (none yet: all are new)
     gauss_seidel = scenario.algorithm == "gauss-seidel"
     wall0 = wallclock.perf_counter()
 
@@ -111,15 +112,16 @@ def run_direct(scenario: Scenario | str, record: bool = False) -> DirectResult:
     observe(t0, eta_d)
     for k in range(scenario.steps):
         t = t0 + k * h
-        if k % scenario.exchange_every == 0 and any(c.mode == MODE_ADAPTIVE for c in controllers):
-            # without triggering every exchange carries a broadcast; with it, only a new one
-            sent = np.array([b is None or b.broadcasts != n for b, n in zip(triggers, carried)])
-            carried = [b.broadcasts if b is not None else 0 for b in triggers]
+        if k % scenario.exchange_every == 0:
+            # as the master's exchange: a controller broadcasts when its counter moved; the
+            # channel runs at every exchange instant (delayed messages arrive without a broadcast)
+            sent = np.ones(len(controllers), dtype=bool) if carried is None else counts != carried
+            carried = counts.copy()
             W_sum = [row.reshape(6, -1) for row in channel.exchange(t, published_weights(triggers, controllers), sent)]
+        modes = [c.mode for c in controllers]
         new = [c.step(t, h, x[i][:6], eta_d, eta_d_dot, W_sum[i], degrees[i]) for i, c in enumerate(controllers)]
-        for b, c in zip(triggers, controllers):  # the event check at the end of the step, as in the FMU
-            if b is not None:
-                b.update(t + h, c.weights)
+        for i, (b, c) in enumerate(zip(triggers, controllers)):  # the event check at the end of the step, as in the FMU
+            counts[i] = broadcast_count(b, c, modes[i], counts[i], t + h)
         applied = new if gauss_seidel else taus
         for i, (model, substeps) in enumerate(plants):
             x[i] = model.step(t, x[i], applied[i], h, substeps)
@@ -131,6 +133,19 @@ def run_direct(scenario: Scenario | str, record: bool = False) -> DirectResult:
     if record:
         history = {k: np.array(v) for k, v in history.items()}
     return DirectResult(scenario.steps, wall, maxima, np.array(x), history, controllers, triggers, channel)
+
+
+def broadcast_count(trigger, controller, mode_before: int, count: int, t: float) -> int:
+    """The controller FMU's ``broadcasts`` output after a step ending at ``t`` (s).
+
+    With triggering the trigger's count (after its check at ``t``); without, ``count + 1``
+    when the weights in use moved (an adaptive step, or the switch to ``W_bar``).
+    """
+    if trigger is not None:
+        trigger.update(t, controller.weights)
+        return trigger.broadcasts
+    moved = controller.mode == MODE_ADAPTIVE or controller.mode != mode_before
+    return count + 1 if moved else count
 
 
 def published_weights(triggers: list, controllers: list) -> np.ndarray:

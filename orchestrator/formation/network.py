@@ -33,6 +33,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from auh_formation.files import atomic_write_text
+
+from ..master.functions import Function
 from .scenario import ScenarioError, _Table
 
 #: Tolerance (in exchange periods) for a delay to be a whole number of exchange periods.
@@ -116,8 +119,9 @@ def require_ideal(scenario, what: str) -> None:
     in a host ``what`` that does not model the channel, instead of silently running an ideal one."""
     if scenario.network is not None:
         where = scenario.source or "<scenario>"
-        raise ScenarioError(f"{where}: network: {what} does not model a non-ideal network yet (delay, loss, "
-                            "outages); remove the [network] table to run with an ideal network")
+        raise ScenarioError(f"{where}: network: {what} cannot model a non-ideal network (delay, loss, outages); "
+                            "remove the [network] table for the ideal network, or run the scenario with "
+                            "'auh-formation run', whose master models the channel")
 
 
 def parse_network(top: _Table, names: list[str], A: np.ndarray, directed: bool, exchange_period: float) -> NetworkSpec | None:
@@ -339,6 +343,11 @@ class Channel:
         numpy.ndarray
             ``W_sum[i] = sum_k a_ik W_last_ik``, shape ``(n, values)`` (owned by the channel).
         """
+        self.step(t, W, sent)
+        return self.W_sum
+
+    def step(self, t: float, W: np.ndarray, sent=None) -> list[int]:
+        """:meth:`exchange`, returning the receivers whose neighbour sum was recomputed (ascending)."""
         everyone = sent is None
         sent = np.ones(len(self.A), dtype=bool) if everyone else np.asarray(sent, dtype=bool)
         self.broadcasts += sent
@@ -349,9 +358,9 @@ class Channel:
             elif sent.any():
                 self.held[sent] = W[sent]
             else:
-                return self.W_sum
+                return []
             self.W_sum = self.A @ self.held  # bit for bit the master's A @ W
-            return self.W_sum
+            return sorted({int(r) for s in np.flatnonzero(sent) for r in np.flatnonzero(self.A[:, s])})
         now = self.exchange_index(t)
         changed = set()
         payloads = {}  # one copy per broadcast, shared by the messages to every neighbour
@@ -369,8 +378,9 @@ class Channel:
                 self.last[edge.receiver, s] = edge.in_flight.popleft()[1]
                 self.delivered[s] += 1
                 changed.add(edge.receiver)
-        self.W_sum[sorted(changed)] = self._sums(sorted(changed))
-        return self.W_sum
+        changed = sorted(changed)
+        self.W_sum[changed] = self._sums(changed)
+        return changed
 
     def _sums(self, receivers) -> np.ndarray:
         return np.array([self.A[r] @ self.last[r] for r in receivers]).reshape(-1, self.values)
@@ -382,6 +392,70 @@ class Channel:
                for i, name in enumerate(names)}
         totals = {key: sum(p[key] for p in per.values()) for key in ("broadcasts", "delivered", "lost", "values_sent")}
         return {"agents": per, "totals": {**totals, "in_flight": self.in_flight}}
+
+
+class NetworkExchange(Function):
+    """The weight exchange over a non-ideal network, as a function of the master (issue 11).
+
+    Input ports ``in[k]`` (AUH ``k``'s published weights, gated by its broadcast counter)
+    and output ports ``out[i] = sum_k a_ik W_last_ik``, the neighbour sum over the weights
+    receiver ``i`` last received (:class:`Channel`). The changed inputs of a calculation
+    are the broadcasts of that exchange instant. A delayed message changes its receiver's
+    sum when it arrives, so the master calls :meth:`calculate` at every exchange instant;
+    with nothing sent and nothing arriving it returns ``()``.
+
+    The channel is made at the first calculation, from the weights read then (the master
+    reads every input at its first exchange): what a receiver holds for a neighbour
+    before its first message arrives (docs/deviations.md D39), as in the run without FMI.
+
+    Parameters
+    ----------
+    name : str
+        The function's name.
+    spec : NetworkSpec or None
+        The ``[network]`` table (None: ideal, for tests; the formation uses
+        :class:`~orchestrator.master.functions.AdjacencySum` then).
+    adjacency : numpy.ndarray
+        ``A[i, k] > 0`` if AUH ``i`` receives from AUH ``k``, shape ``(n, n)``.
+    dimension : int
+        Values per AUH (``6 q``).
+    exchange_period : float
+        Time between exchanges (s).
+    start_time : float
+        Time of exchange 0 (s).
+    period : int
+        Macro steps per exchange.
+    """
+
+    def __init__(self, name: str, spec: NetworkSpec | None, adjacency, dimension: int, exchange_period: float,
+                 start_time: float, period: int = 1):
+        A = np.array(adjacency, dtype=float)
+        n = len(A)
+        super().__init__(name, {f"in[{k}]": dimension for k in range(n)}, {f"out[{i}]": dimension for i in range(n)},
+                         period)
+        self.spec, self.adjacency = spec, A
+        self.exchange_period, self.start_time = exchange_period, start_time
+        self.X = np.zeros((n, dimension))  # the input ports are its rows: no copy into the channel
+        for k in range(n):
+            self.buffers[f"in[{k}]"] = self.X[k]
+        self._index = {f"in[{k}]": k for k in range(n)}
+        self.channel: Channel | None = None
+
+    def calculate(self, t, changed=None):
+        first = self.channel is None
+        if first:
+            self.channel = Channel(self.spec, self.adjacency, self.exchange_period, self.start_time, self.X)
+        sent = None
+        if changed is not None:
+            sent = np.zeros(len(self.X), dtype=bool)
+            sent[[self._index[port] for port in changed]] = True
+        receivers = self.channel.step(t, self.X, sent)
+        if first:  # every receiver starts from the sum over the t0 weights, as in the run without FMI
+            receivers = range(len(self.X))
+        W_sum = self.channel.W_sum
+        for i in receivers:
+            self.buffers[f"out[{i}]"][:] = W_sum[i]
+        return {f"out[{i}]" for i in receivers}
 
 
 def consensus_error(W: np.ndarray) -> float:
@@ -397,3 +471,99 @@ def consensus_error(W: np.ndarray) -> float:
     if scale == 0.0:
         return 0.0 if spread == 0.0 else math.inf
     return spread / scale
+
+
+class CommunicationMonitor:
+    """Observer of the weight exchange: broadcasts per AUH and the consensus error over time.
+
+    At every exchange instant it reads each controller's broadcast counter, as the master
+    does before its exchange, and counts the instants at which it moved: the broadcasts the
+    master transferred. At the output interval it reads the published weights (``W_hat``
+    outputs: ``W_b`` with triggering, ``W_bar`` in experience mode) and records
+    :func:`consensus_error` of them with the counters.
+
+    Parameters
+    ----------
+    names : list of str
+        The AUHs.
+    weights : list of RealBlock
+        Each controller's ``W_hat`` outputs.
+    counters : list of callable or None
+        Each controller's broadcast counter reader ``read(t) -> int`` (None: the FMU has
+        none, every exchange instant is a broadcast).
+    exchange_every, output_every, steps : int
+        Steps per exchange, per output row, and of the run (no exchange at the last instant).
+    t_f : float
+        The consensus error is maximised over ``t > t_f`` (s).
+    """
+
+    def __init__(self, names, weights, counters, exchange_every: int, output_every: int, steps: int, t_f: float):
+        self.names, self.weights, self.counters = list(names), list(weights), list(counters)
+        self.exchange_every, self.output_every, self.steps, self.t_f = exchange_every, output_every, steps, t_f
+        self.seen = [None] * len(self.names)
+        self.broadcasts = np.zeros(len(self.names), dtype=np.int64)
+        self.rows = []  # (t, consensus error, broadcasts per AUH)
+        self.max_after_tf = None
+        self.last_W = None
+
+    def observe(self, k: int, t: float) -> None:
+        if k % self.exchange_every == 0 and k < self.steps:
+            for i, read in enumerate(self.counters):
+                count = read(t) if read is not None else k
+                if count != self.seen[i]:
+                    self.broadcasts[i] += 1
+                    self.seen[i] = count
+        if k % self.output_every == 0 or k == self.steps:
+            self.sample(t)
+
+    def sample(self, t: float) -> None:
+        """Record the consensus error of the published weights and the broadcast counts at ``t``."""
+        self.last_W = np.array([block.get(t) for block in self.weights])
+        error = consensus_error(self.last_W)
+        self.rows.append((t, error, self.broadcasts.tolist()))
+        if t > self.t_f and (self.max_after_tf is None or error > self.max_after_tf):
+            self.max_after_tf = error
+
+    def write(self, path) -> None:
+        """``communication.csv``: time (s), consensus_error (1), broadcasts per AUH (so far)."""
+        lines = [",".join(["time", "consensus_error"] + [f"{n}.broadcasts" for n in self.names])]
+        lines += [",".join([repr(float(t)), repr(float(e))] + [str(c) for c in counts]) for t, e, counts in self.rows]
+        atomic_write_text(path, "\n".join(lines) + "\n")
+
+
+def network_summary(names, monitor: CommunicationMonitor, channel: Channel | None, adjacency: np.ndarray,
+                    values: int, W_bar: np.ndarray | None) -> dict:
+    """The ``network`` object of summary.json (see docs/scenarios.md).
+
+    Parameters
+    ----------
+    names : list of str
+        The AUHs.
+    monitor : CommunicationMonitor
+        The run's observer (broadcasts transferred, consensus error after ``t_f``).
+    channel : Channel or None
+        The non-ideal network's channel (delivered, lost, in flight); None: an ideal
+        network, every broadcast reaches every neighbour at once.
+    adjacency : numpy.ndarray
+        ``A[i, k] > 0`` if ``i`` receives from ``k``.
+    values : int
+        Values per broadcast (``6 q``).
+    W_bar : numpy.ndarray or None
+        The experience weights per AUH at the end of the run, if every AUH has them.
+    """
+    if channel is not None:
+        out = channel.counters(names)
+    else:
+        degree = np.count_nonzero(np.asarray(adjacency) > 0, axis=0)
+        b = monitor.broadcasts
+        per = {n: {"broadcasts": int(b[i]), "delivered": int(b[i] * degree[i]), "lost": 0,
+                   "values_sent": int(b[i] * values)} for i, n in enumerate(names)}
+        totals = {key: sum(p[key] for p in per.values()) for key in ("broadcasts", "delivered", "lost", "values_sent")}
+        out = {"agents": per, "totals": {**totals, "in_flight": 0}}
+    return {"ideal": channel is None, **out,
+            "consensus_error": _json_number(monitor.max_after_tf),
+            "consensus_error_experience": _json_number(consensus_error(W_bar)) if W_bar is not None else None}
+
+
+def _json_number(value):
+    return None if value is None or not math.isfinite(value) else float(value)

@@ -11,8 +11,11 @@
 
 and the weight exchange as one function: an
 :class:`~orchestrator.master.functions.AdjacencySum` ``W_sum_i = sum_k a_ik W_hat_k`` over
-the graph, fed by every controller's ``W_hat`` (gated by its ``broadcasts`` counter when the
-FMU has one) and feeding every controller's ``W_sum``. The FMUs never see the graph.
+the graph (an ideal network), or with a ``[network]`` table a
+:class:`~orchestrator.formation.network.NetworkExchange` summing what each receiver last
+received through the lossy, delayed channel; either is fed by every controller's ``W_hat``
+(gated by its ``broadcasts`` counter when the FMU has one) and feeds every controller's
+``W_sum``. The FMUs never see the graph.
 
 The :class:`Formation` it returns also answers what the generic master must not know:
 the Gauss-Seidel order, which outputs to record, the tracking monitor, the initial-funnel
@@ -33,6 +36,7 @@ from ..master.algorithm import FixedStepAlgorithm
 from ..master.functions import AdjacencySum
 from ..master.structure import Connection, FunctionInput, FunctionOutput, Simulator, SystemStructure
 from .monitor import TrackingMonitor
+from .network import CommunicationMonitor, NetworkExchange, network_summary
 from .scenario import Scenario, ScenarioError
 
 DOF = 6
@@ -60,6 +64,9 @@ RECORDED = {
     "plant": ["eta", "nu", "eta_dot", "F", "tau_d", "a_d"],
     "controller": ["tau", "e1", "beta", "z1", "z2", "x2_hat", "d_hat", "F_hat", "mode", "funnel_violations"],
 }
+
+#: The controller's ``mode`` output in experience mode (weights in use: W_bar).
+MODE_EXPERIENCE = 2
 
 #: Integer output of a controller counting the changes of its W_hat outputs (gates the exchange).
 REVISION = "broadcasts"
@@ -95,6 +102,7 @@ class Formation:
     roles: dict[str, str]  # simulator -> leader | plant | controller
     fmus: dict[str, Path]  # role -> FMU
     descriptions: dict[str, object]  # role -> ModelDescription
+    exchange: object = None  # the weight exchange function (AdjacencySum, NetworkExchange) or None
 
     def simulators(self, role: str) -> list[Simulator]:
         return [s for s in self.structure.simulators if self.roles[s.name] == role]
@@ -128,6 +136,32 @@ class Formation:
         # the block the controllers' connection reads too, so one fmi2GetReal serves both
         leader = execution.block("leader", vector("eta_d") + vector("eta_d_dot"))
         return TrackingMonitor(np.array([a.offset for a in self.agents]), t_f, t_b, plants, leader)
+
+    def communication_monitor(self, execution) -> CommunicationMonitor | None:
+        """The observer of the weight exchange (None without one): broadcasts and consensus error
+        over the controllers' ``W_hat`` outputs, maximised after the latest ``t_f``."""
+        if self.exchange is None:
+            return None
+        s = self.scenario
+        names, _ = weight_ports(self.nodes)
+        counters = [execution.slaves[a.controller].integer_reader(REVISION) if execution.has(a.controller, REVISION)
+                    else None for a in self.agents]
+        t_f = np.nan_to_num(self.controller_values(execution, "t_f"), nan=-math.inf).max()
+        return CommunicationMonitor([a.name for a in self.agents], [execution.block(a.controller, names) for a in self.agents],
+                                    counters, s.exchange_every, s.output_every, s.steps, float(t_f))
+
+    def network_summary(self, execution, monitor: CommunicationMonitor) -> dict:
+        """The ``network`` object of summary.json (:func:`~orchestrator.formation.network.network_summary`);
+        the experience consensus from the ``W_hat`` outputs when every controller is in experience mode."""
+        from ..master.slave import SimulationError
+
+        try:
+            modes = self.controller_values(execution, "mode")
+        except SimulationError:  # a failed FMU may not answer any more
+            modes = np.full(len(self.agents), math.nan)
+        W_bar = monitor.last_W if monitor.last_W is not None and np.all(modes == MODE_EXPERIENCE) else None
+        channel = self.exchange.channel if isinstance(self.exchange, NetworkExchange) else None
+        return network_summary([a.name for a in self.agents], monitor, channel, self.adjacency, DOF * self.nodes, W_bar)
 
     def controller_values(self, execution, name: str) -> np.ndarray:
         """One scalar output of every controller (nan where the FMU has no such variable)."""
@@ -209,25 +243,37 @@ def formation(scenario: Scenario, fmus: dict[str, Path], descriptions: dict, run
         ]
         agents.append(AgentInstances(agent.name, plant, ctrl, agent.offset.copy()))
     structure = SystemStructure(simulators + [leader], connections)
-    if nodes:
-        _add_exchange(structure, agents, A, nodes, scenario.exchange_every, descriptions["controller"])
+    exchange = _add_exchange(structure, agents, scenario, nodes, descriptions["controller"]) if nodes else None
     structure.check()
-    return Formation(scenario, structure, agents, A, nodes, roles, dict(fmus), dict(descriptions))
+    return Formation(scenario, structure, agents, A, nodes, roles, dict(fmus), dict(descriptions), exchange)
 
 
-def _add_exchange(structure: SystemStructure, agents, A: np.ndarray, nodes: int, period: int, md) -> None:
-    """The weight exchange as one :class:`AdjacencySum` function (see the module docstring)."""
+def exchange_function(scenario: Scenario, dimension: int):
+    """The weight exchange of a scenario: :class:`AdjacencySum` over an ideal network (no
+    ``[network]`` table), else :class:`NetworkExchange` over its channel."""
+    A, period = scenario.adjacency, scenario.exchange_every
+    if scenario.network is None:
+        return AdjacencySum(EXCHANGE, A, dimension, period)
+    return NetworkExchange(EXCHANGE, scenario.network, A, dimension, scenario.exchange_period, scenario.start_time,
+                           period)
+
+
+def _add_exchange(structure: SystemStructure, agents, scenario: Scenario, nodes: int, md):
+    """The weight exchange as one function (see the module docstring); None if nobody listens."""
+    A = scenario.adjacency
     out_names, in_names = weight_ports(nodes)
     revision = REVISION if any(v.name == REVISION and v.causality == "output" for v in md.modelVariables) else None
     if not A.any():  # nobody listens: every W_sum stays at its start value 0
-        return
-    structure.functions.append(AdjacencySum(EXCHANGE, A, DOF * nodes, period))
+        return None
+    function = exchange_function(scenario, DOF * nodes)
+    structure.functions.append(function)
     for k, agent in enumerate(agents):
         if A[:, k].any():  # somebody receives from k (else its 1,200 values need not be read)
             structure.function_inputs.append(FunctionInput(agent.controller, tuple(out_names), EXCHANGE, f"in[{k}]",
                                                            revision))
         if A[k].any():
             structure.function_outputs.append(FunctionOutput(EXCHANGE, f"out[{k}]", agent.controller, tuple(in_names)))
+    return function
 
 
 def check_ports(role: str, fmu: Path, md) -> None:

@@ -15,6 +15,7 @@ from orchestrator.cli import main
 from orchestrator.formation.direct import run_direct
 from orchestrator.formation.network import Channel, GilbertElliott, NetworkExchange, consensus_error, require_ideal
 from orchestrator.master.recorder import read_table
+from orchestrator.outputs.plots import broadcast_instants, plot_run
 from orchestrator.runner import run_scenario
 from orchestrator.formation.scenario import ScenarioError, load_scenario, parse_scenario
 
@@ -525,3 +526,17 @@ def test_cosimulation_through_the_channel_equals_the_direct_run(tmp_path, raw, s
     assert_allclose(communication["time"], direct.history["time"], atol=1e-12)
     for agent in names:
         assert communication[f"{agent}.broadcasts"][-1] == network["agents"][agent]["broadcasts"]
+    if switched:
+        assert cosim.run_dir / "communication.png" in plot_run(cosim.run_dir)
+
+
+@pytest.mark.parametrize(
+    "t, counts, expected",
+    [
+        ([0.0, 0.1, 0.2, 0.3], [1, 1, 3, 4], [0.0, 0.2, 0.3]),  # t0 broadcast, none, two, one
+        ([0.0, 0.1, 0.2], [1, 1, 1], [0.0]),  # only the t0 broadcast
+        ([0.0, 0.1, 0.2], [0, 0, 2], [0.2]),  # a counter that starts at 0 (no t0 broadcast)
+    ],
+)
+def test_broadcast_instants_are_the_rows_where_the_counter_moved(t, counts, expected):
+    assert_allclose(broadcast_instants(np.array(t), np.array(counts)), expected, rtol=0, atol=0)

@@ -4,6 +4,8 @@
 * ``tracking_errors.png``: ``e1 = eta - eta_d - eta*`` per DOF (from the plant's and the
   leader's outputs) inside the funnel ``+-beta``.
 * ``nn_error.png``: NN approximation error ``F - F_hat`` per DOF.
+* ``communication.png`` (runs with a weight exchange, from ``communication.csv``): the
+  broadcast instants per AUH and the consensus error of the published weights over time.
 """
 
 from __future__ import annotations
@@ -125,6 +127,9 @@ def plot_run(run_dir: str | Path) -> list[Path]:
     written.append(tracking_errors(plt, table, agents, offsets, summary, run_dir / "tracking_errors.png"))
     if all(f"{a}_plant.F[1]" in table and f"{a}_controller.F_hat[1]" in table for a in agents):
         written.append(nn_error(plt, table, agents, summary, run_dir / "nn_error.png"))
+    if (run_dir / "communication.csv").is_file():
+        communication = _read_results(run_dir / "communication.csv")
+        written.append(communication_figure(plt, communication, agents, summary, run_dir / "communication.png"))
     plt.close("all")
     return written
 
@@ -209,3 +214,46 @@ def nn_error(plt, table, agents, summary, path: Path) -> Path:
         _phase_lines(ax, summary)
         ax.grid(alpha=0.3)
     return finish(fig, axes, "NN approximation error F - W' S(x) (paper Fig. 4)", path)
+
+
+def broadcast_instants(t: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """Times (s) of the rows at which a broadcast counter moved since the previous row.
+
+    With rows at the output interval a mark stands for one or more broadcasts in the
+    interval ending there; the first row (the broadcast at ``t0``) counts as one.
+    """
+    counts = np.asarray(counts)
+    moved = np.r_[counts[:1] > 0, np.diff(counts) > 0]
+    return np.asarray(t)[moved]
+
+
+def communication_figure(plt, communication, agents, summary, path: Path) -> Path:
+    """Broadcast instants per AUH (top) and the consensus error
+    ``max_i ||W_i - mean W||_F / ||mean W||_F`` of the published weights (bottom)."""
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(11, 6), sharex=True, gridspec_kw={"height_ratios": [1, 1.4]})
+    t = communication["time"]
+    network = summary.get("network", {}) if summary else {}
+    for row, a in enumerate(agents):
+        counts = communication.get(f"{a}.broadcasts")
+        if counts is None:
+            continue
+        sent = network.get("agents", {}).get(a, {}).get("broadcasts", int(counts[-1]))
+        top.eventplot([broadcast_instants(t, counts)], lineoffsets=row, linelengths=0.8, linewidths=0.6)
+        top.annotate(f"{sent}", (t[-1], row), xytext=(4, 0), textcoords="offset points", va="center", fontsize=7)
+    top.set_yticks(range(len(agents)), agents)
+    top.set_ylabel("broadcasts")
+    top.set_title("Broadcast instants per AUH (a mark per output interval with a broadcast; total at the right)")
+    bottom.plot(t, communication["consensus_error"], "k-", lw=0.9)
+    bottom.set_yscale("symlog", linthresh=1e-3)
+    bottom.set_ylabel("consensus error (1)")
+    bottom.set_xlabel("t (s)")
+    for ax in (top, bottom):
+        _phase_lines(ax, summary or {})
+        ax.grid(alpha=0.3)
+    title = "Weight exchange"
+    if network:
+        title += " (ideal network)" if network.get("ideal") else (f": {network['totals']['lost']} of "
+                 f"{network['totals']['lost'] + network['totals']['delivered']} messages lost")
+    fig.suptitle(title)
+    fig.tight_layout()
+    return _save(fig, path)

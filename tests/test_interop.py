@@ -12,6 +12,7 @@ import subprocess
 import tomllib
 
 import numpy as np
+from numpy.testing import assert_allclose
 import pytest
 import tomlw
 
@@ -231,3 +232,39 @@ def test_osp_export_refuses_what_osp_cannot_express(tmp_path, capsys, change, me
     path.write_text(tomlw.dumps(raw))
     assert main(["export", str(path), "--format", "osp", "--out", str(tmp_path / "osp")]) == 2
     assert message in capsys.readouterr().err
+
+
+def test_libcosim_runs_the_exported_event_triggered_formation_like_our_master(tmp_path):
+    """Event triggering lives in the controller FMU, so the OSP export carries it: libcosim, our master
+    running the same export, and the same maths without FMI agree (Jacobi at 0.005 s, 1.5 s)."""
+    from orchestrator.runner import run_system
+
+    scenario_path = paper_jacobi(tmp_path, 1.5)
+    raw = tomllib.loads(scenario_path.read_text())
+    raw["controller"]["parameters"].update(trigger_abs=1e-4, trigger_rel=0.05, min_interval=0.05)
+    scenario_path.write_text(tomlw.dumps(raw))
+    osp = tmp_path / "osp"
+    export_scenario(load_scenario(scenario_path), "osp", osp)
+    steps = 300
+    weights = [(f"auh{i}_controller", "formation_controller.fmu", f"W_hat[{j},{k}]")
+               for i in (1, 3) for j, k in ((1, 100), (2, 120), (6, 90))]
+    eta = [(f"auh{i}_plant", "auh_plant.fmu", f"eta[{j}]") for i in range(1, 5) for j in (1, 2)]
+    series = libcosim_run(osp, steps, weights + eta)
+    ours = run_system(osp, tmp_path / "ours", stop_time=1.5)
+    assert ours.complete, ours.summary["error"]
+    table = ours.table()
+    direct = run_direct(scenario_path)
+    counts = [b.broadcasts for b in direct.triggers]
+    assert all(1 < n < steps // 4 for n in counts), counts  # the trigger fired, sparsely
+    for i, n in enumerate(counts):  # our master's run of the export: the controllers' own counters
+        assert table[f"auh{i + 1}_controller.broadcasts"][-1] == n
+    for instance, _, name in weights:  # the published weights are the last broadcast W_b
+        i = int(instance[3]) - 1
+        j, k = (int(v) for v in name[6:-1].split(","))
+        value = series[(instance, name)][1][-1]
+        assert abs(value) > 1e-9
+        assert_allclose(value, direct.triggers[i].W_b[j - 1, k - 1], rtol=1e-9, atol=1e-15)
+    for instance, _, name in eta:
+        t, values = series[(instance, name)]
+        assert_allclose(values[-1], table[f"{instance}.{name}"][-1], rtol=0, atol=1e-9)
+        assert_allclose(values[-1], direct.states[int(instance[3]) - 1][int(name[4]) - 1], rtol=0, atol=1e-9)

@@ -62,12 +62,17 @@ def measure(mode: str, repeat: int, stop_time: float, experience_dir, work: Path
     }
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def arguments(doc: str, argv=None) -> argparse.Namespace:
+    """``--repeat``, ``--stop-time`` and ``--json`` of the scenario benchmarks."""
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--stop-time", type=float, default=200.0)
     parser.add_argument("--json", type=Path, default=None, help="also write the numbers here")
-    args = parser.parse_args()
+    return parser.parse_args(argv)
+
+
+def main() -> None:
+    args = arguments(__doc__)
     with tempfile.TemporaryDirectory(prefix="auh_bench_") as tmp:
         work = Path(tmp)
         learn = run_scenario(scenario("paper", max(args.stop_time, 90.0), None), work / "learn")

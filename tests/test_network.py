@@ -14,6 +14,7 @@ from conftest import ROOT
 from orchestrator.cli import main
 from orchestrator.formation.direct import run_direct
 from orchestrator.formation.network import Channel, GilbertElliott, NetworkExchange, consensus_error, require_ideal
+from orchestrator.campaigns.campaign import metrics
 from orchestrator.master.recorder import read_table
 from orchestrator.outputs.plots import broadcast_instants, plot_run
 from orchestrator.runner import run_scenario
@@ -528,6 +529,10 @@ def test_cosimulation_through_the_channel_equals_the_direct_run(tmp_path, raw, s
         assert communication[f"{agent}.broadcasts"][-1] == network["agents"][agent]["broadcasts"]
     if switched:
         assert cosim.run_dir / "communication.png" in plot_run(cosim.run_dir)
+    row = metrics(cosim.summary)  # the campaign table's columns of the network object
+    assert row["network.totals.values_sent"] == network["totals"]["values_sent"] == \
+        int(direct.channel.broadcasts.sum()) * direct.controllers[0].W_hat.size
+    assert row["network.consensus_error"] == network["consensus_error"]
 
 
 @pytest.mark.parametrize(

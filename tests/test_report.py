@@ -11,10 +11,11 @@ pytestmark = pytest.mark.scenario
 
 SECTIONS = [
     "## Figure 2", "## Figure 3", "## Figure 4", "## Figure 5", "## Figure 6", "## Figure 7",
-    "## Table 3", "## What differs from the paper", "## Provenance",
+    "## Table 3", "## Communication", "## What differs from the paper", "## Provenance",
 ]
 FIGURES = ["fig2_formation.png", "fig3_tracking.png", "fig4_nn_error_paper.png", "fig4_nn_error_learning.png",
-           "fig5_state_observer.png", "fig6_disturbance_observer.png", "fig7_ftppc_vs_ppc.png"]
+           "fig5_state_observer.png", "fig6_disturbance_observer.png", "fig7_ftppc_vs_ppc.png",
+           "communication_sweeps.png"]
 
 
 def test_quick_report_has_every_section_and_figure_from_real_runs(tmp_path, capsys):
@@ -39,3 +40,8 @@ def test_quick_report_has_every_section_and_figure_from_real_runs(tmp_path, caps
     assert re.search(r"\| adaptive \| [\d.]+ s \| [\d.]+ s \| 97.62 s \|", text)
     assert re.search(r"\| experience \| [\d.]+ s \| [\d.]+ s \| 83.67 s \|", text)
     assert not re.search(r"\bnan\b", text, flags=re.I)
+    # Communication: a row per threshold and loss rate run, with the load and the losses from the runs
+    assert re.search(r"^\| 1 \| [\d.e+-]+ \| .* \| [\d,]+ \| [\d,]+ of [\d,]+ \|$", text, flags=re.M)
+    dead = json.loads((out / "runs" / "loss_1" / "summary.json").read_text())["network"]["totals"]
+    assert dead["delivered"] == 0 and f"| {dead['lost']:,} of {dead['lost']:,} |" in text
+    assert re.search(r"Event triggering: the formation (never breaks|breaks at)", text)

@@ -6,7 +6,8 @@ FTPF, adaptive and experience phases), Figure 4 (NN approximation error, with no
 along the last orbit of learning and in the experience phase, for the paper's learning law
 and for the learning made real), Figure 5 (NN-SO vs ESO estimation of x2), Figure 6 (DO vs
 ESO disturbance estimation), Figure 7 (FTPPC vs exponential PPC), Table 3 (adaptive vs
-experience-based control: wall time and errors), the deviations, and provenance.
+experience-based control: wall time and errors), Communication (event triggering and loss,
+:mod:`orchestrator.outputs.communication`), the deviations, and provenance.
 
 ``quick=True`` shortens every run (for the test suite); the report then says so on top and
 its numbers are not the paper's.
@@ -27,6 +28,7 @@ import numpy as np
 from auh_formation.files import atomic_write_text
 
 from ..tooling.build import REPO
+from .communication import communication_section
 from .plots import DOF_LABELS, _pyplot, _save, dof_axes, finish, formation_paths, tracking_error
 from ..runner import run_scenario, versions
 from ..formation.scenario import parse_scenario
@@ -337,6 +339,11 @@ def build_report(out_dir: str | Path, quick: bool = False, log=print) -> Path:
     md += ["", f"Experience / adaptive: {ratio:.3f} (co-simulation), {ratio_direct:.3f} (without FMI); paper "
            f"{PAPER_TIMES['experience'] / PAPER_TIMES['adaptive']:.3f}. With experience there is no weight update and no"
            " weight exchange (2 x 1,200 values per AUH and step through FMI), which is where the co-simulation saves most.", ""]
+
+    # -- Communication (issue 11) ------------------------------------------------------
+    md += communication_section(out, runs, plt, paper.summary, cfg.stop, cfg.window, cfg.learning_stop,
+                                cfg.learning_window, cfg.quick,
+                                lambda label, scenario, folder: record(label, _run(scenario, folder, log)), log)
 
     # -- deviations and provenance ---------------------------------------------------
     deviations = (REPO / "docs" / "deviations.md").read_text().split("\n", 1)[1]

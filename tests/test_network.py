@@ -16,6 +16,7 @@ from orchestrator.formation.direct import run_direct
 from orchestrator.formation.network import Channel, GilbertElliott, NetworkExchange, consensus_error, require_ideal
 from orchestrator.campaigns.campaign import metrics
 from orchestrator.master.recorder import read_table
+from orchestrator.outputs.communication import Point, breaking_point, point
 from orchestrator.outputs.plots import broadcast_instants, plot_run
 from orchestrator.runner import run_scenario
 from orchestrator.formation.scenario import ScenarioError, load_scenario, parse_scenario
@@ -545,3 +546,30 @@ def test_cosimulation_through_the_channel_equals_the_direct_run(tmp_path, raw, s
 )
 def test_broadcast_instants_are_the_rows_where_the_counter_moved(t, counts, expected):
     assert_allclose(broadcast_instants(np.array(t), np.array(counts)), expected, rtol=0, atol=0)
+
+
+def _point(setting, error):
+    return Point(setting, error, None, None, 0, 0, 0)
+
+
+@pytest.mark.parametrize(
+    "errors, expected",
+    [
+        ([1e-4, 2e-4, 5e-4], None),  # never reaches the bound
+        ([1e-4, 0.03, 0.5], 0.6),  # the bound itself breaks (the paper asks for < 0.03)
+        ([0.04, 0.01, 0.5], 0.3),  # the first in sweep order, not the largest
+        ([1e-4, math.nan], 0.6),  # a run that diverged to nan breaks
+    ],
+)
+def test_breaking_point_is_the_first_setting_at_or_above_the_bound(errors, expected):
+    points = [_point(s, e) for s, e in zip((0.3, 0.6, 0.9), errors)]
+    broken = breaking_point(points, 0.03)
+    assert (broken.setting if broken is not None else None) == expected
+
+
+def test_point_reads_the_network_object_of_a_summary():
+    summary = {"agents": {"a": {"max_abs_error_after_tf": [1e-4, 3e-4, 0, 0, 0, 0]},
+                          "b": {"max_abs_error_after_tf": [2e-4, 0, 0, 0, 0, 5e-4]}},
+               "network": {"totals": {"values_sent": 2400, "lost": 3, "delivered": 5}, "consensus_error": 0.1,
+                           "consensus_error_experience": None}}
+    assert point(0.5, summary) == Point(0.5, 5e-4, 0.1, None, 2400, 3, 8)

@@ -573,3 +573,13 @@ def test_point_reads_the_network_object_of_a_summary():
                "network": {"totals": {"values_sent": 2400, "lost": 3, "delivered": 5}, "consensus_error": 0.1,
                            "consensus_error_experience": None}}
     assert point(0.5, summary) == Point(0.5, 5e-4, 0.1, None, 2400, 3, 8)
+
+
+def test_a_run_that_diverged_is_a_broken_point():
+    summary = {"complete": False, "time_reached": 93.5, "error": "auh2_plant: pitch singular",
+               "agents": {"a": {"max_abs_error_after_tf": [1e-4] * 6}},
+               "network": {"totals": {"values_sent": 0, "lost": 8, "delivered": 0}, "consensus_error": None,
+                           "consensus_error_experience": None}}
+    p = point(1.0, summary)
+    assert math.isinf(p.max_error) and p.failed == "stopped at t = 93.5 s: auh2_plant: pitch singular"
+    assert breaking_point([_point(0.3, 1e-4), p]) is p

@@ -16,6 +16,7 @@ and returns Markdown lines.
 from __future__ import annotations
 
 import copy
+import math
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -48,15 +49,18 @@ class Point:
     values_sent: int
     lost: int
     messages: int  # delivered + lost
+    failed: str | None = None  # why the run stopped early (then max_error is inf: broken)
 
 
 def point(setting: float, summary: dict) -> Point:
-    """The :class:`Point` of a run's summary (a ``network`` object required)."""
+    """The :class:`Point` of a run's summary (a ``network`` object required); a run that did not
+    complete (the vehicles diverged) counts as broken, with an infinite error."""
     network = summary["network"]
     totals = network["totals"]
-    return Point(setting, max(max(a["max_abs_error_after_tf"]) for a in summary["agents"].values()),
-                 network["consensus_error"], network["consensus_error_experience"], totals["values_sent"],
-                 totals["lost"], totals["lost"] + totals["delivered"])
+    failed = None if summary.get("complete", True) else f"stopped at t = {summary['time_reached']:g} s: {summary['error']}"
+    error = max(max(a["max_abs_error_after_tf"]) for a in summary["agents"].values()) if failed is None else math.inf
+    return Point(setting, error, network["consensus_error"], network["consensus_error_experience"], totals["values_sent"],
+                 totals["lost"], totals["lost"] + totals["delivered"], failed)
 
 
 def network_scenario(name: str, stop: float, window, trigger: dict | None = None, network: dict | None = None):
@@ -78,7 +82,9 @@ def breaking_point(points: list[Point], band: float = BAND) -> Point | None:
 
 
 def _fmt(value, spec=".2e") -> str:
-    return "-" if value is None else format(value, spec)
+    if value is None:
+        return "-"
+    return "diverged" if math.isinf(value) else format(value, spec)
 
 
 def sweep_figure(plt, sweeps: dict, path: Path) -> Path:
@@ -87,7 +93,10 @@ def sweep_figure(plt, sweeps: dict, path: Path) -> Path:
     for row, (label, (reference, points)) in enumerate(sweeps.items()):
         x = [p.setting for p in points]
         ax_e, ax_c, ax_v = axes[row]
-        ax_e.plot(x, [p.max_error for p in points], "o-", label="sweep")
+        ax_e.plot(x, [p.max_error if p.failed is None else np.nan for p in points], "o-", label="sweep")
+        for p in points:
+            if p.failed is not None:
+                ax_e.axvline(p.setting, color="r", lw=1.5, label="diverged")
         ax_e.axhline(reference.max_error, color="0.4", ls="--", lw=0.8, label="ideal, every step")
         ax_e.axhline(BAND, color="r", ls=":", lw=0.8, label=f"{BAND} (breaks)")
         ax_e.set_ylabel("max |e1| after t_f (m, rad)")
@@ -113,13 +122,15 @@ def _table(label: str, reference: Point, points: list[Point]) -> list[str]:
     lines = [f"| {label} | max error after t_f | consensus W_hat after t_f | consensus W_bar | values sent | "
              "messages lost |", "|---|---|---|---|---|---|"]
     for name, p in [("ideal, every step", reference)] + [(f"{p.setting:g}", p) for p in points]:
-        lines.append(f"| {name} | {p.max_error:.2e} | {_fmt(p.consensus)} | {_fmt(p.consensus_bar)} | "
+        lines.append(f"| {name} | {_fmt(p.max_error)} | {_fmt(p.consensus)} | {_fmt(p.consensus_bar)} | "
                      f"{p.values_sent:,} | {p.lost:,} of {p.messages:,} |")
     return lines + [""]
 
 
 def _verdict(what: str, points: list[Point], reference: Point) -> str:
     broken = breaking_point(points)
+    if broken is not None and broken.failed is not None:
+        return f"{what}: the formation breaks at {broken.setting:g}: the run {broken.failed}."
     if broken is not None:
         return (f"{what}: the formation breaks at {broken.setting:g} (largest error after t_f {broken.max_error:.2e}, "
                 f"{broken.max_error / BAND:.2f} x the bound {BAND}).")
@@ -181,9 +192,20 @@ def communication_section(out: Path, runs: Path, plt, paper_summary: dict, stop:
            "| learning_lozenge | max error after t_f | consensus W_hat after t_f | consensus W_bar | messages lost |",
            "|---|---|---|---|---|"]
     for label, p in (("lossless (0.1 s delay)", ideal), ("every message lost", dead)):
-        md.append(f"| {label} | {p.max_error:.2e} | {_fmt(p.consensus)} | {_fmt(p.consensus_bar)} | "
+        md.append(f"| {label} | {_fmt(p.max_error)} | {_fmt(p.consensus)} | {_fmt(p.consensus_bar)} | "
                   f"{p.lost:,} of {p.messages:,} |")
-    md += ["", f"With every message lost each AUH learns alone (its neighbour sum holds the t0 weights, docs/deviations.md"
-           f" D39): the error after t_f is {dead.max_error / ideal.max_error:.2f} x the lossless run's"
-           f" ({'broken' if not dead.max_error < BAND else 'still inside the bound'} at {dead.max_error:.2e})", ""]
+    md += ["", "With every message lost each AUH learns alone, and its neighbour sum holds the t0 weights"
+           " (docs/deviations.md D39), so the consensus term pulls its weights back towards them: "
+           + _learning_verdict(ideal, dead), ""]
     return md
+
+
+def _learning_verdict(ideal: Point, dead: Point) -> str:
+    """What losing every message does to the composite learning, in numbers."""
+    if dead.failed is not None:
+        return f"the formation breaks; the run {dead.failed}."
+    state = "broken" if not dead.max_error < BAND else "still inside the bound"
+    if ideal.failed is not None:
+        return f"the lossless run {ideal.failed}; without messages the error after t_f is {dead.max_error:.2e} ({state})."
+    return (f"the error after t_f is {dead.max_error / ideal.max_error:.2f} x the lossless run's ({state} at"
+            f" {dead.max_error:.2e}).")

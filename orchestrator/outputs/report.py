@@ -85,6 +85,12 @@ def _run(scenario, out: Path, log):
     return result
 
 
+def _attempt(scenario, out: Path, log):
+    """:func:`_run` for a run that may fail (a formation broken by its network): the result either way."""
+    log(f"  running {scenario.name} ({scenario.stop_time:g} s) -> {out}")
+    return run_scenario(scenario, out, overwrite=True)
+
+
 def nrms(F: np.ndarray, F_hat: np.ndarray) -> np.ndarray:
     """Normalised RMS error per DOF: ``RMS(F - F_hat) / RMS(F)`` over the rows given."""
     return np.sqrt(((F - F_hat) ** 2).mean(axis=0)) / np.sqrt((F**2).mean(axis=0))
@@ -343,7 +349,7 @@ def build_report(out_dir: str | Path, quick: bool = False, log=print) -> Path:
     # -- Communication (issue 11) ------------------------------------------------------
     md += communication_section(out, runs, plt, paper.summary, cfg.stop, cfg.window, cfg.learning_stop,
                                 cfg.learning_window, cfg.quick,
-                                lambda label, scenario, folder: record(label, _run(scenario, folder, log)), log)
+                                lambda label, scenario, folder: record(label, _attempt(scenario, folder, log)), log)
 
     # -- deviations and provenance ---------------------------------------------------
     deviations = (REPO / "docs" / "deviations.md").read_text().split("\n", 1)[1]

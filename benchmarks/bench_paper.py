@@ -78,12 +78,17 @@ def report(results: dict, repeat: int, stop_time: float) -> None:
           f"FMI overhead <= 1.5x adaptive ({a['overhead']:.2f}x)")
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def arguments(doc: str, argv=None) -> argparse.Namespace:
+    """``--repeat`` and ``--stop-time`` of the scenario benchmarks (also read by bench_event_exchange)."""
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--stop-time", type=float, default=200.0)
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
-    args = parser.parse_args()
+    return parser.parse_args(argv)
+
+
+def main() -> None:
+    args = arguments(__doc__)
     with tempfile.TemporaryDirectory(prefix="auh_bench_") as tmp, \
             contextlib.redirect_stdout(sys.stderr if args.json else sys.stdout):
         work = Path(tmp)

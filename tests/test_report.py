@@ -5,7 +5,6 @@ import math
 import re
 
 import pytest
-from numpy.testing import assert_allclose
 
 from orchestrator.cli import main
 
@@ -13,10 +12,11 @@ pytestmark = pytest.mark.scenario
 
 SECTIONS = [
     "## Figure 2", "## Figure 3", "## Figure 4", "## Figure 5", "## Figure 6", "## Figure 7",
-    "## Table 3", "## What differs from the paper", "## Provenance",
+    "## Table 3", "## Communication", "## What differs from the paper", "## Provenance",
 ]
 FIGURES = ["fig2_formation.png", "fig3_tracking.png", "fig4_nn_error_paper.png", "fig4_nn_error_learning.png",
-           "fig5_state_observer.png", "fig6_disturbance_observer.png", "fig7_ftppc_vs_ppc.png"]
+           "fig5_state_observer.png", "fig6_disturbance_observer.png", "fig7_ftppc_vs_ppc.png",
+           "communication_sweeps.png"]
 
 
 @pytest.fixture(scope="module")
@@ -46,6 +46,11 @@ def test_quick_report_has_every_section_and_figure_from_real_runs(quick_report):
     assert re.search(r"\| adaptive \| [\d.]+ s \| [\d.]+ s \| 97.62 s \|", text)
     assert re.search(r"\| experience \| [\d.]+ s \| [\d.]+ s \| 83.67 s \|", text)
     assert not re.search(r"\bnan\b", text, flags=re.I)
+    # Communication: a row per threshold and loss rate run, with the load and the losses from the runs
+    assert re.search(r"^\| 1 \| [\d.e+-]+ \| .* \| [\d,]+ \| [\d,]+ of [\d,]+ \|$", text, flags=re.M)
+    dead = json.loads((out / "runs" / "loss_1" / "summary.json").read_text())["network"]["totals"]
+    assert dead["delivered"] == 0 and f"| {dead['lost']:,} of {dead['lost']:,} |" in text
+    assert re.search(r"Event triggering: the formation (never breaks|breaks at)", text)
 
 
 def test_quick_report_text_agrees_with_its_tables_and_the_parameters(quick_report):
@@ -54,7 +59,9 @@ def test_quick_report_text_agrees_with_its_tables_and_the_parameters(quick_repor
     walls = {mode: [float(v) for v in re.search(rf"^\| {mode} \| ([\d.]+) s \| ([\d.]+) s \|", text, flags=re.M).groups()]
              for mode in ("adaptive", "experience")}
     stated = [float(v) for v in re.search(r"Experience / adaptive: ([\d.]+) \(co-simulation\), ([\d.]+)", text).groups()]
-    assert_allclose(stated, [walls["experience"][i] / walls["adaptive"][i] for i in range(2)], rtol=0.02)
+    for i in range(2):  # the table rounds each wall time to 0.01 s: the ratio of the rounded values brackets it
+        e, a = walls["experience"][i], walls["adaptive"][i]
+        assert (e - 0.005) / (a + 0.005) - 0.0005 <= stated[i] <= (e + 0.005) / max(a - 0.005, 1e-9) + 0.0005, (i, stated)
     # the weights exchanged: W_hat out and W_sum in, 6 sub-networks x 200 nodes (paper_lozenge's controller)
     assert "2 x 1,200 values per AUH and step" in text
     # the PPC funnel at t_f = 20 s: 0.03 + 4.97 e^(-0.2 * 20) = 0.121

@@ -9,7 +9,8 @@ experience phases), Figure 4 (NN approximation error, with normalised RMS along 
 orbit of learning and in the experience phase, for the paper's learning law and for the
 learning made real), Figure 5 (NN-SO vs ESO estimation of x2), Figure 6 (DO vs ESO
 disturbance estimation), Figure 7 (FTPPC vs exponential PPC), Table 3 (adaptive vs
-experience-based control: wall time and errors), the deviations, and provenance.
+experience-based control: wall time and errors), Communication (event triggering and loss,
+:mod:`orchestrator.outputs.communication`), the deviations, and provenance.
 
 ``quick=True`` shortens every run (for the test suite); the report then says so on top and
 its numbers are not the paper's.
@@ -25,8 +26,10 @@ import numpy as np
 from auh_formation.files import atomic_write_text
 
 from ..tooling.build import REPO
+from ..runner import run_scenario
+from .communication import communication_section
 from .evidence import NRMS_TARGET, Config, Evidence, compute_evidence, run_all
-from .plots import REPORT_FIGURES, SHAPE_INSTANTS, report_figures
+from .plots import REPORT_FIGURES, SHAPE_INSTANTS, _pyplot, report_figures
 
 DEVIATIONS = REPO / "docs" / "deviations.md"
 
@@ -37,16 +40,27 @@ def build_report(out_dir: str | Path, quick: bool = False, log=print) -> Path:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     runs = run_all(cfg, out / "runs", log)
-    evidence = compute_evidence(runs)
+    communication = communication_section(
+        out, out / "runs", _pyplot(), runs.results["paper"].summary, cfg.stop, cfg.window, cfg.learning_stop,
+        cfg.learning_window, cfg.quick, lambda label, scenario, folder: runs.record(label, _attempt(scenario, folder, log)),
+        log)
+    evidence = compute_evidence(runs)  # after the communication runs: the provenance lists them too
     report_figures(runs, evidence, out)
     deviations = DEVIATIONS.read_text().split("\n", 1)[1].strip()
-    return atomic_write_text(out / "report.md", render(evidence, deviations))
+    return atomic_write_text(out / "report.md", render(evidence, deviations, communication))
 
 
-def render(evidence: Evidence, deviations: str) -> str:
-    """The report's Markdown from the computed evidence (and the deviations page's body)."""
+def _attempt(scenario, out: Path, log):
+    """A run that may fail (a formation broken by its network): its result either way."""
+    log(f"  running {scenario.name} ({scenario.stop_time:g} s) -> {out}")
+    return run_scenario(scenario, out, overwrite=True)
+
+
+def render(evidence: Evidence, deviations: str, communication=()) -> str:
+    """The report's Markdown from the computed evidence, the Communication section's lines (from its
+    own runs, :func:`~orchestrator.outputs.communication.communication_section`) and the deviations page's body."""
     md = _head(evidence) + _figure2(evidence) + _figure3(evidence) + _figure4(evidence) + _figures56(evidence)
-    md += _figure7(evidence) + _table3(evidence)
+    md += _figure7(evidence) + _table3(evidence) + list(communication)
     md += ["## What differs from the paper, and why", "", deviations, ""] + _provenance(evidence)
     return "\n".join(md)
 

@@ -116,6 +116,9 @@ def main(argv=None) -> int:
     p.add_argument("--no-plots", action="store_true", help="do not draw the figures")
     p.add_argument("--overwrite", action="store_true",
                    help="replace an existing non-empty --out folder (only once the new run has produced its folder)")
+    p.add_argument("--workers", type=int, default=None, metavar="K",
+                   help="step the agents in K worker processes (1 .. the number of agents; overrides "
+                        "simulation.workers; the results are the same)")
     p.add_argument("--step-size", type=float, default=None, metavar="H",
                    help="OSP systems only: the macro step (default: the file's BaseStepSize)")
     p.add_argument("--algorithm", choices=("jacobi", "gauss-seidel"), default=None,
@@ -185,8 +188,13 @@ def main(argv=None) -> int:
         return _internal_error(err, args.command)
 
 
+def _one_line(err) -> str:
+    """A message on one line (FMU messages may carry line breaks)."""
+    return " ".join(line.strip() for line in str(err).splitlines() if line.strip())
+
+
 def _bad_input(err) -> int:
-    print(f"auh-formation: error: {err}", file=sys.stderr)
+    print(f"auh-formation: error: {_one_line(err)}", file=sys.stderr)
     return EXIT_BAD_INPUT
 
 
@@ -203,7 +211,8 @@ def _internal_error(err: Exception, command: str) -> int:
         except OSError:
             log = None
     where = f"the traceback is in {log}" if log else "no log file could be written"
-    print(f"auh-formation: internal error ({type(err).__name__}: {err}); {where}; please report it", file=sys.stderr)
+    print(f"auh-formation: internal error ({type(err).__name__}: {_one_line(err)}); {where}; please report it",
+          file=sys.stderr)
     return EXIT_FAILED
 
 
@@ -281,6 +290,8 @@ def cmd_run(args) -> int:
     scenario = load_scenario(args.scenario)
     if _seconds("--stop-time", args.stop_time) is not None:
         scenario = _override("--stop-time", args.stop_time, scenario.with_stop_time)
+    if args.workers is not None:
+        scenario = _override("--workers", args.workers, scenario.with_workers)
     print(f"{scenario.name}: {len(scenario.agents)} AUHs, {scenario.stop_time - scenario.start_time:g} s at "
           f"{scenario.step_size:g} s ({scenario.algorithm})", file=sys.stderr)
     result = run_scenario(scenario, args.out, progress=Progress(scenario.start_time, scenario.stop_time),
@@ -300,6 +311,8 @@ def _run_system(args) -> int:
     """``run`` of an OSP-IS system structure: the generic master, no formation knowledge."""
     from .runner import run_system
 
+    if args.workers is not None:
+        raise InputError("--workers: applies to scenarios (TOML); an OSP system runs in one process")
     result = run_system(args.scenario, args.out, _seconds("--stop-time", args.stop_time),
                         _seconds("--step-size", args.step_size), args.algorithm or "jacobi",
                         log=lambda text: print(text, file=sys.stderr), overwrite=args.overwrite)
@@ -347,16 +360,14 @@ def cmd_plot(args) -> int:
 
 
 def cmd_export(args) -> int:
-    from .formation.scenario import load_scenario, parse_scenario
+    from .formation.scenario import load_scenario, with_overrides
     from .outputs.export import export_scenario
 
     out = _export_target(args.out, args.format, args.overwrite)
     scenario = load_scenario(args.scenario)
     if _seconds("--step-size", args.step_size) is not None:
         def with_step(h):
-            raw = dict(scenario.raw)
-            raw["simulation"] = {**raw.get("simulation", {}), "step_size": h, "exchange_period": h}
-            return parse_scenario(raw, scenario.source)
+            return with_overrides(scenario, {"simulation.step_size": h, "simulation.exchange_period": h})
 
         scenario = _override("--step-size", args.step_size, with_step)
     if args.format == "ssp":  # one file, replaced atomically by the export

@@ -85,12 +85,12 @@ def test_with_overrides_sets_the_field(path, value, read):
 
 
 @pytest.mark.parametrize("path, message", [
-    ("agents[2].eta0", "agents has 2 entries"),
-    ("agents[0].eta0[6]", "agents[0].eta0 has 6 entries"),
-    ("agents.eta0", "agents is a list, not a table"),
-    ("simulation.stop_time.x", "simulation.stop_time is a float"),
-    ("simulation..stop_time", "'' is not a key"),
-    ("simulation.stop-time", "'stop-time' is not a key"),
+    ("agents[2].eta0", "agents[2] does not exist (the array has 2 items)"),
+    ("agents[0].eta0[6]", "agents[0].eta0[6] does not exist (the array has 6 items)"),
+    ("agents.eta0", "agents is a value, not a table"),
+    ("simulation.stop_time.x", "simulation.stop_time is a value, not a table"),
+    ("simulation..stop_time", "expected a dotted path"),
+    ("simulation.stop-time", "simulation.stop-time: unknown key"),
     ("simulation.stop_tme", "simulation.stop_tme: unknown key"),
     ("controller.paramters.Gamma", "controller.paramters: unknown key"),
 ])
@@ -174,7 +174,7 @@ BAD_SWEEPS = [
      "'Gama' is not a parameter"),
     ("bad value type", "{base}\n[[axes]]\npath='simulation.stop_time'\nvalues=[1.0, 'long']",
      "case c0001 (simulation.stop_time = 'long')"),
-    ("index past the agents", "{base}\n[[axes]]\npath='agents[2].eta0[0]'\nvalues=[1.0]", "agents has 2 entries"),
+    ("index past the agents", "{base}\n[[axes]]\npath='agents[2].eta0[0]'\nvalues=[1.0]", "agents[2] does not exist (the array has 2 items)"),
     ("stop time off the grid", "{base}\n[[axes]]\npath='simulation.stop_time'\nvalues=[0.5, 0.505]",
      "case c0001 (simulation.stop_time = 0.505)"),
     ("mc without seed", "{base}\n[monte_carlo]\nruns=3\n[[monte_carlo.draw]]\npath='simulation.stop_time'\n"
@@ -429,7 +429,9 @@ def test_dead_worker_is_replaced_and_its_case_retried_once(tmp_path):
                                    task=die_on_first_case)
     assert [r["status"] for r in result.rows] == ["ok", "failed"]
     assert "KilledWorker" in result.rows[1]["error"] and "(attempts: 2)" in result.rows[1]["error"]
-    assert sum("retrying once" in m for m in messages) == 1
+    retried = [m for m in messages if "retrying once" in m]
+    # the dying case is retried once; a case queued on the same worker may be lost with it and retried too
+    assert any(m.startswith(result.rows[1]["id"]) for m in retried) and len(retried) <= 2
 
 
 # -- the build lock ----------------------------------------------------------------

@@ -15,6 +15,7 @@ import json
 import math
 import re
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -86,6 +87,7 @@ class Scenario:
     directed: bool
     raw: dict
     network: "NetworkSpec | None" = None  # orchestrator.formation.network; None: an ideal network
+    workers: int = 1  # processes stepping the agents (orchestrator.master.parallel); never changes the numbers
 
     @property
     def steps(self) -> int:
@@ -102,11 +104,18 @@ class Scenario:
     @property
     def hash(self) -> str:
         """SHA-256 of the scenario's canonical content (after overrides)."""
-        text = json.dumps(self.raw, sort_keys=True, default=str)
+        raw = copy.deepcopy(self.raw)
+        raw.get("simulation", {}).pop("workers", None)  # how it runs, not what: the same numbers
+        text = json.dumps(raw, sort_keys=True, default=str)
         return hashlib.sha256(text.encode()).hexdigest()
 
     def with_stop_time(self, stop_time: float) -> "Scenario":
+        """This scenario run until ``stop_time`` (s); see :func:`with_overrides`."""
         return with_overrides(self, {"simulation.stop_time": stop_time})
+
+    def with_workers(self, workers: int) -> "Scenario":
+        """This scenario stepped by ``workers`` processes (the numbers do not change)."""
+        return with_overrides(self, {"simulation.workers": workers})
 
 
 class _Table:
@@ -172,6 +181,100 @@ def did_you_mean(word: str, known) -> str:
     return f"; did you mean {close[0]!r}?" if close else ""
 
 
+_SEGMENT = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)((?:\[\d+\])*)")
+
+
+def with_overrides(scenario: Scenario, overrides: Mapping[str, object]) -> Scenario:
+    """The scenario with values replaced at dotted paths, validated again.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Left unchanged: a deep copy of ``scenario.raw`` is edited and re-parsed.
+    overrides : mapping of str to value
+        ``{dotted.path: value}`` in the TOML file's terms, e.g. ``simulation.stop_time``
+        (s), ``controller.parameters.observer``, ``learning.window`` ([t_a, t_b] in s),
+        ``agents[1].eta0`` (indices from 0, as in the validation messages). Missing tables
+        on the way are created; a segment that is not ``name`` or ``name[i]`` (e.g. a
+        parameter ``M[1,2]``) is taken as a literal key. Tuples and arrays become lists.
+
+    Returns
+    -------
+    Scenario
+        Validated by :func:`parse_scenario`; its ``hash`` covers the overrides.
+
+    Raises
+    ------
+    ScenarioError
+        A path that does not lead to a value (naming the path), or a value the scenario
+        validation refuses (naming the field).
+    """
+    label = str(scenario.source) if scenario.source else "<scenario>"
+    if not isinstance(overrides, Mapping):
+        raise ScenarioError(f"{label}: overrides: expected a mapping {{dotted.path: value}}, got {type(overrides).__name__}")
+    raw = copy.deepcopy(scenario.raw)
+    for path, value in overrides.items():
+        _set_path(raw, path, _plain(value), label)
+    return parse_scenario(raw, scenario.source)
+
+
+def _path_steps(path: str, label: str) -> list[str | int]:
+    """``"agents[1].eta0"`` -> ``["agents", 1, "eta0"]``."""
+    if not isinstance(path, str) or not path or any(not part for part in path.split(".")):
+        raise ScenarioError(f"{label}: override {path!r}: expected a dotted path such as simulation.stop_time")
+    steps: list[str | int] = []
+    for part in path.split("."):
+        match = _SEGMENT.fullmatch(part)
+        if match is None:
+            steps.append(part)
+            continue
+        steps.append(match.group(1))
+        steps += [int(i) for i in re.findall(r"\d+", match.group(2))]
+    return steps
+
+
+def _set_path(raw: dict, path: str, value, label: str) -> None:
+    """Set ``value`` at ``path`` in ``raw`` (tables created on the way, list items must exist)."""
+    steps = _path_steps(path, label)
+    node = raw
+    for depth, step in enumerate(steps):
+        where = _path_text(steps[: depth + 1])
+        last = depth == len(steps) - 1
+        if isinstance(step, int):
+            if not isinstance(node, list):
+                raise ScenarioError(f"{label}: override {path!r}: {_path_text(steps[:depth])} is not an array")
+            if step >= len(node):
+                raise ScenarioError(f"{label}: override {path!r}: {where} does not exist (the array has {len(node)} items)")
+        elif not isinstance(node, dict):
+            raise ScenarioError(f"{label}: override {path!r}: {_path_text(steps[:depth])} is a value, not a table")
+        if last:
+            node[step] = value
+        elif isinstance(step, str) and step not in node:
+            node[step] = [] if isinstance(steps[depth + 1], int) else {}
+            node = node[step]
+        else:
+            node = node[step]
+
+
+def _path_text(steps: list[str | int]) -> str:
+    return "".join(f"[{s}]" if isinstance(s, int) else ("." if i else "") + s for i, s in enumerate(steps))
+
+
+def _plain(value):
+    """TOML-like plain data: tuples and arrays as lists, NumPy scalars as Python numbers."""
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, Path):
+        return str(value)
+    return value
+
+
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario file."""
     path = Path(path)
@@ -228,6 +331,7 @@ def parse_scenario(raw: dict, source: Path | None = None) -> Scenario:
     if steps > MAX_STEPS:
         raise sim.error("stop_time", f"(stop_time - start_time) / step_size = {steps} steps is more than the "
                                      f"{MAX_STEPS} a run may have; shorten the run or raise step_size")
+    workers = sim.get("workers", float, 1.0)
     sim.finish()
 
     fmus_table = top.table("fmus")
@@ -303,6 +407,9 @@ def parse_scenario(raw: dict, source: Path | None = None) -> Scenario:
         if abs(agents[-1].eta0[4]) >= math.pi / 2:
             raise a.error("eta0", "the initial pitch eta0[5] must be within (-pi/2, pi/2)")
     names = [a.name for a in agents]
+    if workers != int(workers) or not 1 <= workers <= len(agents):
+        raise sim.error("workers", f"must be a whole number from 1 to the number of agents ({len(agents)}), "
+                                   f"got {workers:g}")
     if {**controller, **learned}.get("learning") == "experience" or any(
         a.controller_parameters.get("learning") == "experience" for a in agents
     ):
@@ -360,6 +467,7 @@ def parse_scenario(raw: dict, source: Path | None = None) -> Scenario:
         directed=kind == "directed",
         raw=raw,
         network=network,
+        workers=int(workers),
     )
 
 
@@ -418,9 +526,6 @@ def _experience_path(value: str | None, agent: str, base: Path) -> Path | None:
     return (base / value.replace("{name}", agent)).resolve()
 
 
-_SEGMENT = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)((?:\[\d+\])*)$")
-
-
 def parse_path(path: str) -> list[str | int]:
     """Split a dotted scenario path into keys and list indices.
 
@@ -431,7 +536,7 @@ def parse_path(path: str) -> list[str | int]:
         raise ScenarioError(f"override path {path!r}: expected a dotted field such as controller.parameters.Gamma")
     steps: list[str | int] = []
     for segment in path.split("."):
-        match = _SEGMENT.match(segment)
+        match = _SEGMENT.fullmatch(segment)
         if match is None:
             raise ScenarioError(f"override path {path!r}: {segment!r} is not a key or key[index] (e.g. agents[1].eta0)")
         steps.append(match.group(1))
@@ -439,43 +544,3 @@ def parse_path(path: str) -> list[str | int]:
     return steps
 
 
-def with_overrides(scenario: Scenario, overrides: dict[str, object]) -> Scenario:
-    """A new scenario: ``scenario.raw`` deep-copied, each ``{dotted_path: value}`` set, re-parsed.
-
-    Missing tables and keys on the way are created (``controller.parameters.Gamma`` in a
-    scenario without a ``Gamma``); list indices must exist. The result is validated like
-    a scenario file, so a misspelt key fails there, naming the field.
-
-    Raises
-    ------
-    ScenarioError
-        A path that is malformed, indexes past a list's end, or walks through a value
-        that is not a table or an array; or an invalid resulting scenario.
-    """
-    raw = copy.deepcopy(scenario.raw)
-    for path, value in overrides.items():
-        steps = parse_path(path)
-        node = raw
-        for depth, key in enumerate(steps):
-            last = depth == len(steps) - 1
-            where = _path_text(steps[:depth]) or "the scenario"
-            if isinstance(key, int):
-                if not isinstance(node, list):
-                    raise ScenarioError(f"override path {path!r}: {where} is not an array, cannot take [{key}]")
-                if key >= len(node):
-                    raise ScenarioError(f"override path {path!r}: {where} has {len(node)} entries (indices 0 to "
-                                        f"{len(node) - 1}), no [{key}]")
-            elif not isinstance(node, dict):
-                raise ScenarioError(f"override path {path!r}: {where} is a {type(node).__name__}, not a table, cannot "
-                                    f"hold {key!r}")
-            if last:
-                node[key] = copy.deepcopy(value)
-            else:
-                if isinstance(key, str) and key not in node:
-                    node[key] = [] if isinstance(steps[depth + 1], int) else {}
-                node = node[key]
-    return parse_scenario(raw, scenario.source)
-
-
-def _path_text(steps: list[str | int]) -> str:
-    return "".join(f"[{s}]" if isinstance(s, int) else (f".{s}" if i else s) for i, s in enumerate(steps))

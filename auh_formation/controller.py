@@ -32,7 +32,7 @@ from . import observers as obs
 from .errors import ExperienceError, FunnelError, ParameterError
 from .kinematics import body_rate
 from .learning import Experience, WindowAverage, weight_euler_factors, weight_step
-from .performance import ExponentialPerformance, FiniteTimePerformance, transform
+from .performance import ExponentialPerformance, FiniteTimePerformance, first_outside, transform
 from .rbf import NetworkShape, RBFNetwork
 from .vehicles import vehicle
 
@@ -296,9 +296,8 @@ class FormationController:
         self._x2 = self.params.x2_hat0.tolist()
         beta, _ = self.performance(t0)
         e1 = y - (np.asarray(eta_d, float) + self.params.eta_star)
-        outside = np.flatnonzero(~(np.abs(e1) < beta))
-        if outside.size:
-            j = int(outside[0])
+        j = first_outside(e1, beta)
+        if j is not None:
             raise FunnelError(
                 f"eta, eta_d, eta_star: initial error e1[{j + 1}] = {e1[j]:.6g} is not strictly inside the "
                 f"funnel |e1| < beta_0[{j + 1}] = {beta[j]:.6g}; start the vehicle closer to its slot or raise beta_0"

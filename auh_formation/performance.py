@@ -106,6 +106,12 @@ class ExponentialPerformance:
         return [binf + d for binf, d in zip(self.beta_inf.tolist(), decay)], [-self.rate * d for d in decay]
 
 
+def first_outside(e1, beta) -> int | None:
+    """Index of the first DOF with ``|e1| >= beta`` (or a non-finite error), None if all are strictly inside."""
+    outside = np.flatnonzero(~(np.abs(np.asarray(e1, float)) < np.asarray(beta, float)))
+    return int(outside[0]) if outside.size else None
+
+
 def _check_funnel_bounds(beta_0: np.ndarray, beta_inf: np.ndarray) -> None:
     if np.any(~(beta_inf > 0.0)):
         i = int(np.flatnonzero(~(beta_inf > 0.0))[0])

@@ -105,3 +105,15 @@ def test_transformation_saturates_outside_the_funnel():
     np.testing.assert_array_equal(tr.violated, [False, False, True, True, True, True])
     assert np.all(np.isfinite(tr.z1)) and np.all(np.isfinite(tr.chi))
     assert_allclose(tr.z1[2:], np.arctanh(0.999) * np.sign(e1[2:]))
+
+
+@pytest.mark.parametrize("e1, beta, expected", [
+    ([0.1, -0.2, 0.0, 0.0, 0.0, 0.0], [1.0] * 6, None),
+    ([0.1, -1.0, 0.0, 0.0, 2.0, 0.0], [1.0] * 6, 1),  # on the boundary is outside (strict)
+    ([0.0, 0.0, 0.0, 0.0, 0.0, float("nan")], [1.0] * 6, 5),  # a non-finite error is never inside
+    ([0.5] * 6, [0.6, 0.6, 0.4, 0.6, 0.6, 0.6], 2),
+])
+def test_first_outside_is_the_strict_funnel_test(e1, beta, expected):
+    from auh_formation.performance import first_outside
+
+    assert first_outside(e1, beta) == expected

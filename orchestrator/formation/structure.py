@@ -33,6 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
+from auh_formation.performance import first_outside
+
 from ..master.algorithm import FixedStepAlgorithm
 from ..master.functions import AdjacencySum
 from ..master.structure import Connection, FunctionInput, FunctionOutput, Simulator, SystemStructure
@@ -201,9 +203,8 @@ class Formation:
             eta = execution.block(agent.controller, vector("eta")).values  # as just set from the plant
             eta_d = execution.block(agent.controller, vector("eta_d") + vector("eta_d_dot")).values[:DOF]
             e1 = eta - eta_d - agent.offset
-            outside = np.flatnonzero(~(np.abs(e1) < beta_0))
-            if outside.size:
-                j = int(outside[0])
+            j = first_outside(e1, beta_0)
+            if j is not None:
                 raise ScenarioError(
                     f"agents[{i}].eta0: the initial error of {agent.name} in DOF {j + 1} is |e1| = {abs(e1[j]):.6g}, "
                     f"not strictly inside the funnel beta_0[{j + 1}] = {beta_0[j]:.6g} (e1 = eta0 - eta_d(t0) - offset); "

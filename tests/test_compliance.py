@@ -135,7 +135,7 @@ def test_instantiate_free_cycles_do_not_leak(fmus, name):
             drive(inst, name, steps=2)
             inst.close()
 
-    cycle(10)
+    cycle(100)  # warm-up: the allocator's pools fill over the first ~100 cycles (measured: 6 MiB, then 2-4 MiB per 100)
     rss0, fds0 = _rss_kib(), len(os.listdir("/proc/self/fd"))
     cycle(100)
     rss1, fds1 = _rss_kib(), len(os.listdir("/proc/self/fd"))

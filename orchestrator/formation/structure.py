@@ -167,11 +167,13 @@ class Formation:
             return None
         s = self.scenario
         names, _ = weight_ports(self.nodes)
-        counters = [execution.slaves[a.controller].integer_reader(REVISION) if execution.has(a.controller, REVISION)
+        # through the execution's own readers, so that a parallel execution publishes what is read, when
+        counters = [execution.integer(a.controller, REVISION, s.exchange_every) if execution.has(a.controller, REVISION)
                     else None for a in self.agents]
         t_f = np.nan_to_num(self.controller_values(execution, "t_f"), nan=-math.inf).max()
-        return CommunicationMonitor([a.name for a in self.agents], [execution.block(a.controller, names) for a in self.agents],
-                                    counters, s.exchange_every, s.output_every, s.steps, float(t_f))
+        weights = [execution.block(a.controller, names, s.output_every) for a in self.agents]
+        return CommunicationMonitor([a.name for a in self.agents], weights, counters, s.exchange_every,
+                                    s.output_every, s.steps, float(t_f))
 
     def network_summary(self, execution, monitor: CommunicationMonitor) -> dict:
         """The ``network`` object of summary.json (:func:`~orchestrator.formation.network.network_summary`);

@@ -658,19 +658,22 @@ class ParallelExecution(ExecutionBase):
 
     def _layout(self) -> None:
         """The published blocks the structure needs (connections between processes, function ports)."""
+        # the data path reads its blocks at every step: an observer that asked for the same block
+        # less often (its ``every``) must not thin out what a connection or a function reads
         for c in self.structure.connections:
             if self.owner[c.source] != self.owner[c.target]:
                 entry = self._declare(c.source, c.source_variables, "Real")
-                entry.slots, entry.ungated = 2, True
+                entry.slots, entry.ungated, entry.every = 2, True, 1
         for c in self.structure.function_inputs:
             if self.owner[c.source] != MASTER:
                 entry = self._declare(c.source, c.source_variables, "Real")
+                entry.every = 1
                 if c.revision and (entry.gate in (None, c.revision)) and not entry.ungated:
                     entry.gate = c.revision
                 else:
                     entry.ungated = True
                 if c.revision:
-                    self._declare(c.source, (c.revision,), "Integer")
+                    self._declare(c.source, (c.revision,), "Integer").every = 1
         for c in self.structure.function_outputs:
             if self.owner[c.target] != MASTER:
                 self._declare(c.target, c.target_variables, "input")

@@ -137,7 +137,7 @@ def test_table_file_is_relative_to_the_scenario_file(tmp_path, monkeypatch, caps
 
 def test_no_docstring_or_document_points_outside_the_repository():
     hits = []
-    for path in [*ROOT.glob("auh_formation/*.py"), *ROOT.glob("orchestrator/*.py"), *ROOT.glob("docs/**/*.md"),
+    for path in [*ROOT.glob("auh_formation/*.py"), *ROOT.glob("orchestrator/**/*.py"), *ROOT.glob("docs/**/*.md"),
                  ROOT / "pyproject.toml", ROOT / "README.md", *ROOT.glob("scenarios/*.toml")]:
         if "shared/method.md" in path.read_text():
             hits.append(str(path.relative_to(ROOT)))

@@ -118,7 +118,8 @@ def execution_of(form: Formation, log=None):
 
 
 def _execute(execution: Execution, run_dir: Path, steps: int, every: int, columns, check, observers, progress, stop):
-    """Initialize (failures are bad input), record, run; returns ``(outcome, results path)``."""
+    """Initialize (failures are bad input), record, run; returns ``(outcome, results path, time of the
+    table's last row or None)``."""
     recorder = outcome = None
     try:
         try:  # everything before the first step: a failure here is bad input
@@ -133,7 +134,7 @@ def _execute(execution: Execution, run_dir: Path, steps: int, every: int, column
     finally:
         consistent = outcome is not None and not outcome.mid_step
         results = recorder.close(consistent) if recorder is not None else None
-    return outcome, results
+    return outcome, results, recorder.last_time
 
 
 def run_scenario(scenario: Scenario | str | Path, out_dir: str | Path | None = None, stop_time: float | None = None,
@@ -189,7 +190,7 @@ def _run_formation(folder: RunFolder, run_dir: Path, form: Formation, progress, 
                 exchange.extend(m for m in [form.communication_monitor(ex)] if m is not None)
                 return monitors + exchange
 
-            outcome, results = _execute(execution, run_dir, scenario.steps, scenario.output_every, form.recorded,
+            outcome, results, last_time = _execute(execution, run_dir, scenario.steps, scenario.output_every, form.recorded,
                                         form.check_initial_funnel, observers, progress, stop)
             figures = form.end_figures(execution)
             if exchange:
@@ -198,15 +199,8 @@ def _run_formation(folder: RunFolder, run_dir: Path, form: Formation, progress, 
     finally:
         fmu_log.write(run_dir / "fmu.log")
     summary = summarize(form, outcome, monitors[0], figures, network)
-    summary["time_recorded"] = _last_time(results)
+    summary["time_recorded"] = last_time
     return _publish(folder, run_dir, summary, outcome, results)
-
-
-def _last_time(results: Path) -> float | None:
-    """Time of the results table's last row (s), None if it has none."""
-    with open(results, "rb") as f:
-        lines = f.read().splitlines()
-    return float(lines[-1].split(b",", 1)[0]) if len(lines) > 1 else None
 
 
 def _publish(folder: RunFolder, run_dir: Path, summary: dict, outcome: Outcome, results: Path) -> Result:
@@ -248,13 +242,13 @@ def run_system(path: str | Path, out_dir: str | Path | None = None, stop_time: f
         fmu_log = FmuLog(log)
         try:
             with Execution(system.structure, FixedStepAlgorithm(h, algorithm, system.start_time), None, fmu_log) as ex:
-                outcome, results = _execute(ex, run_dir, steps, every, lambda e: all_outputs(e, system.grouped), None,
+                outcome, results, last_time = _execute(ex, run_dir, steps, every, lambda e: all_outputs(e, system.grouped), None,
                                             lambda e: (), progress, stop)
         finally:
             fmu_log.write(run_dir / "fmu.log")
         summary = {"system": {"source": str(system.source), "simulators": [s.name for s in system.structure.simulators],
                               "functions": [f.name for f in system.structure.functions]},
-                   **_outcome_fields(outcome, steps, system.start_time), "time_recorded": _last_time(results),
+                   **_outcome_fields(outcome, steps, system.start_time), "time_recorded": last_time,
                    "algorithm": algorithm, "step_size": h,
                    "fmus": {str(p): _sha256(p) for p in sorted({s.fmu for s in system.structure.simulators})},
                    "versions": versions()}

@@ -19,7 +19,7 @@ from orchestrator.cli import main
 from orchestrator.formation.scenario import ScenarioError, parse_scenario
 from orchestrator.master.parallel import MASTER, assign_owners, check_partition
 from orchestrator.master.structure import Connection, Simulator, StructureError, SystemStructure
-from orchestrator.runner import prepare, run_scenario
+from orchestrator.runner import execution_of, prepare, run_scenario
 
 sys.path.insert(0, str(ROOT / "benchmarks"))
 from bench_scale import ring_scenario  # noqa: E402
@@ -78,6 +78,21 @@ def test_results_equal_one_process_byte_for_byte(tmp_path, agents, workers, algo
     assert one.summary["scenario"]["hash"] == many.summary["scenario"]["hash"]  # workers: how, not what
     degrees = [sum(row) for row in ring(agents, 1).adjacency]
     assert min(degrees) >= 1  # every controller takes part in the weight exchange
+    assert_no_workers_left()
+
+
+def test_workers_move_the_weights_through_the_pointer_ports(tmp_path):
+    """In a worker the controller's W_hat buffer is copied into shared memory and W_sum is read
+    from its slot by address (valid there: the slot is mapped in the worker), not 1,200 Reals each."""
+    form = prepare(ring(4, 2, stop_time=0.03))
+    with execution_of(form) as execution:
+        execution.initialize()
+        outcome = execution.run(3)
+        entries = list(execution.entries.values())
+    assert outcome.completed
+    weights = {(e.kind, e.binary) for e in entries if e.names[0].startswith(("W_hat[", "W_sum["))}
+    assert weights == {("Real", "W_hat"), ("input", "W_sum")}
+    assert sum(e.binary is not None for e in entries) == 2 * 4  # every controller, both directions
     assert_no_workers_left()
 
 

@@ -77,7 +77,7 @@ class _FunctionOutput:
             self.attached = True
 
 
-def _binary_block(slave: Slave, prefix: str, variables, values: np.ndarray | None = None) -> BinaryBlock:
+def binary_block(slave: Slave, prefix: str, variables, values: np.ndarray | None = None) -> BinaryBlock:
     """The OSMP binary variable ``prefix`` of ``slave`` standing for these Real variables."""
     if f"{prefix}.base.lo" not in slave.variables:
         raise StructureError(f"{slave.name}: no binary variable {prefix}.base.lo/.base.hi/.size for "
@@ -123,7 +123,7 @@ class FixedStepAlgorithm:
             return slaves[name].block(list(variables))
 
         def binary(name, prefix, variables, values=None):
-            return _binary_block(slaves[name], prefix, list(variables), values)
+            return binary_block(slaves[name], prefix, list(variables), values)
 
         self.incoming = resolve_connections(structure, block, slaves)
         self.functions = resolve_functions(structure, block, lambda name, variable: slaves[name].integer_reader(variable),

@@ -23,7 +23,9 @@ worker and evaluates the functions. Per macro step ``k``:
 Shared memory holds one slot per published block (one ``fmi2GetReal`` per block and
 step): the outputs another process reads through a connection (two slots, ``t_k`` and
 ``t_{k+1}``, since the owner writes the new one while the others read the old one), the
-function inputs and their revision counters, and the blocks the observers asked for with
+function inputs and their revision counters (a connection that declares an OSMP binary
+variable moves through it: the owner copies the FMU's buffer into the slot, or hands the FMU
+the slot's address, valid in the owner's process), and the blocks the observers asked for with
 :meth:`ParallelExecution.block` before :meth:`ParallelExecution.run` (one slot: they are read while
 the workers wait). A block read only by revision-gated function inputs is read from its FMU
 only when its counter moved, as in one process.
@@ -53,10 +55,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .algorithm import FixedStepAlgorithm, calculate_functions, propagate, resolve_connections, resolve_functions, \
-    step_simulators
+from .algorithm import (FixedStepAlgorithm, binary_block, calculate_functions, propagate, resolve_connections,
+                        resolve_functions, step_simulators)
 from .execution import ExecutionBase, read_descriptions, resolve_descriptions
-from .slave import SimulationError, Slave, unpack
+from .slave import BinaryBlock, SimulationError, Slave, unpack
 from .structure import StructureError, SystemStructure
 
 MASTER = -1  # owner index of the master process's simulators
@@ -73,6 +75,9 @@ class Entry:
     ``"input"`` (values the master writes into ``owner``'s simulator, with a set flag after them).
     ``slots``: 2 for a block read through a connection while its owner steps, else 1.
     ``gate``: the Integer revision counter, if only gated function inputs read the block.
+    ``binary``: the prefix of the FMU's OSMP-style pointer variables standing for the block (a
+    function connection that declares one); the owner then copies the FMU's buffer into the
+    slot, or hands the FMU the slot's address (valid in the owner's process, where it is mapped).
     """
 
     owner: int
@@ -84,6 +89,7 @@ class Entry:
     ungated: bool = False
     every: int = 1  # published after the steps k with k % every == 0 (and at the end of a run)
     offset: int = 0
+    binary: str | None = None  # the owner moves it through this OSMP binary variable of its FMU
 
     @property
     def size(self) -> int:
@@ -187,15 +193,24 @@ class _Publisher:
 
 
 class _SetInput:
-    """A function output for an own simulator: set it before the step when the master flagged it."""
+    """A function output for an own simulator: set it before the step when the master flagged it.
+
+    A :class:`BinaryBlock` target whose buffer is the slot itself is attached at the first
+    flag; from then on the FMU reads the slot at each doStep and a flag costs nothing.
+    """
 
     def __init__(self, entry: Entry, data: np.ndarray, target):
         self.values, self.flag, self.target = entry.views(data)[0], entry.flag(data), target
+        self.attached = False
 
     def __call__(self, t: float) -> None:
         if self.flag[0]:
             self.flag[0] = 0.0
-            self.target.set(t, self.values)
+            if not isinstance(self.target, BinaryBlock):
+                self.target.set(t, self.values)
+            elif not self.attached:  # before, the FMU keeps its Real inputs' values
+                self.target.attach(t)
+                self.attached = True
 
 
 # -- one process's share of the system ---------------------------------------------
@@ -267,12 +282,15 @@ class _Partition:
                 continue
             slave = self.slaves[e.simulator]
             if e.kind == "input":
-                self.inputs.append(_SetInput(e, data, slave.block(list(e.names))))
+                target = (binary_block(slave, e.binary, list(e.names), e.views(data)[0]) if e.binary
+                          else slave.block(list(e.names)))
+                self.inputs.append(_SetInput(e, data, target))
             elif e.kind == "Integer":
                 self.publishers.append(_Publisher(e, _IntegerBlock(slave, e.names), data))
             else:
                 gate = slave.integer_reader(e.gate) if e.gate else None
-                self.publishers.append(_Publisher(e, slave.block(list(e.names)), data, gate))
+                source = binary_block(slave, e.binary, list(e.names)) if e.binary else slave.block(list(e.names))
+                self.publishers.append(_Publisher(e, source, data, gate))
 
     def step(self, method: str, k: int, t: float, h: float) -> None:
         for set_input in self.inputs:
@@ -667,7 +685,7 @@ class ParallelExecution(ExecutionBase):
         for c in self.structure.function_inputs:
             if self.owner[c.source] != MASTER:
                 entry = self._declare(c.source, c.source_variables, "Real")
-                entry.every = 1
+                entry.every, entry.binary = 1, entry.binary or c.binary
                 if c.revision and (entry.gate in (None, c.revision)) and not entry.ungated:
                     entry.gate = c.revision
                 else:
@@ -676,7 +694,7 @@ class ParallelExecution(ExecutionBase):
                     self._declare(c.source, (c.revision,), "Integer").every = 1
         for c in self.structure.function_outputs:
             if self.owner[c.target] != MASTER:
-                self._declare(c.target, c.target_variables, "input")
+                self._declare(c.target, c.target_variables, "input").binary = c.binary
         for entry in self.entries.values():
             if entry.ungated:
                 entry.gate = None

@@ -450,3 +450,14 @@ def test_two_processes_building_into_one_folder(tmp_path):
     assert outputs == ["leader.fmu: built", "leader.fmu: up to date"]
     assert read_model_description(str(tmp_path / "leader.fmu")).modelName
     assert sorted(p.name for p in tmp_path.iterdir()) == [".build-stamps.json", ".build.lock", "leader.fmu"]
+
+
+@pytest.mark.parametrize("case_id", ["c0000", "c0003", "deadbeef", "g12x3-0004", "r1"])
+def test_every_case_is_in_one_dask_task_group(case_id):
+    """One task group: the scheduler queues the cases and gives each free worker the next one
+    (a group per case assigned them all at submission; the last could wait behind a busy worker)."""
+    from dask.utils import key_split
+
+    keys = {campaign.task_key(case_id, "0123456789abcdef", attempt) for attempt in (1, 2)}
+    assert len(keys) == 2  # a retry never finds the dead attempt's key
+    assert {key_split(k) for k in keys} == {"run_case"}

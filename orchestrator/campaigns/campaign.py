@@ -353,7 +353,8 @@ def engine(workers: int | None, scheduler: str | None, log):
     from distributed import Client, LocalCluster
 
     cluster = None
-    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):  # we retry a dead worker's case once (D34)
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0,  # we retry a dead worker's case once (D34)
+                          "distributed.scheduler.worker-saturation": 1.0}):  # one case per worker at a time
         try:
             if scheduler is None:
                 with warnings.catch_warnings():  # "port 8787 in use": the address we print says where it went
@@ -388,7 +389,7 @@ def _gather(client, plan: Plan, todo: list[Case], out: Path, rows: dict, keep_ta
     def submit(case: Case):  # a fresh key per attempt: a retry must not find the dead attempt
         attempts[case.id] += 1
         future = client.submit(task, job_for(plan.scenarios[case.id], keep_tables), pure=False,
-                               key=f"{case.id}-{plan.sweep.hash[:8]}-try{attempts[case.id]}-{time.time_ns()}")
+                               key=task_key(case.id, plan.sweep.hash, attempts[case.id]))
         futures[future] = case.id
         return future
 
@@ -414,6 +415,18 @@ def _gather(client, plan: Plan, todo: list[Case], out: Path, rows: dict, keep_ta
         client.cancel(list(futures))
         return True
     return False
+
+
+def task_key(case_id: str, sweep_hash: str, attempt: int) -> str:
+    """A fresh Dask key for one attempt of a case, in the task group ``run_case``.
+
+    Dask groups tasks by the key's prefix (``dask.utils.key_split``). With one group for all
+    cases the scheduler queues them and hands one to each worker that becomes free
+    (``worker-saturation`` 1.0, one thread per worker); a group per case would assign every case
+    to a worker at submission, and the last ones could wait behind a busy worker while another
+    idles.
+    """
+    return f"run_case-{case_id}-{sweep_hash[:8]}-try{attempt}-{time.time_ns()}"
 
 
 def _worker_lost(err: Exception) -> bool:

@@ -3,6 +3,7 @@
 A thin adapter over :mod:`auh_formation.plant`; see docs/fmus/auh_plant.md for ports.
 """
 
+import math
 from dataclasses import fields
 
 import numpy as np
@@ -86,8 +87,10 @@ class AuhPlant(PortSlave):
 
     def do_step(self, current_time, step_size):
         for name, value in (("tau", self.tau), ("tau_ext", self.tau_ext)):
+            if math.isfinite(value.sum()):  # one cheap test; find the culprit only if it fails
+                continue
             bad = np.flatnonzero(~np.isfinite(value))
-            if bad.size:
+            if bad.size:  # (a sum of finite values can overflow too)
                 self.log(f"{self.instance_name}: input {name}[{bad[0] + 1}] = {value[bad[0]]} is not finite at "
                          f"t = {current_time:.6g} s; the step was not taken", Fmi2Status.error)
                 return False

@@ -171,7 +171,8 @@ class Formation:
         counters = [execution.integer(a.controller, REVISION, s.exchange_every) if execution.has(a.controller, REVISION)
                     else None for a in self.agents]
         t_f = np.nan_to_num(self.controller_values(execution, "t_f"), nan=-math.inf).max()
-        weights = [execution.block(a.controller, names, s.output_every) for a in self.agents]
+        pointer = BINARY[0] if execution.has(self.agents[0].controller, f"{BINARY[0]}.base.lo") else None
+        weights = [execution.block(a.controller, names, s.output_every, pointer) for a in self.agents]
         return CommunicationMonitor([a.name for a in self.agents], weights, counters, s.exchange_every,
                                     s.output_every, s.steps, float(t_f))
 
@@ -202,8 +203,9 @@ class Formation:
             if not execution.has(agent.controller, "beta_0[1]"):
                 continue
             beta_0 = np.array([execution.value(agent.controller, f"beta_0[{j + 1}]") for j in range(DOF)])
-            eta = execution.block(agent.controller, vector("eta")).values  # as just set from the plant
-            eta_d = execution.block(agent.controller, vector("eta_d") + vector("eta_d_dot")).values[:DOF]
+            t0 = execution.start_time  # the inputs as just set from the plant and the leader (read back)
+            eta = execution.block(agent.controller, vector("eta")).get(t0)
+            eta_d = execution.block(agent.controller, vector("eta_d")).get(t0)
             e1 = eta - eta_d - agent.offset
             j = first_outside(e1, beta_0)
             if j is not None:

@@ -19,7 +19,6 @@ The algorithm knows connections and functions, never what the variables mean.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -29,13 +28,23 @@ from .structure import StructureError, SystemStructure
 METHODS = ("jacobi", "gauss-seidel")
 
 
-@dataclass
-class _Transfer:
-    source: RealBlock
-    target: RealBlock
+class _Inputs:
+    """Every connection into one simulator, written with one ``fmi2SetReal``.
+
+    ``sources`` are ``(block, slice of the target's values)`` in the structure's order of
+    connections; the target block holds all their target variables in that order. All of a
+    simulator's inputs are set at the same moment (just before it steps, or before every
+    simulator steps), so one call per target is the same as one per connection.
+    """
+
+    def __init__(self, sources: list[tuple], target: RealBlock):
+        self.sources, self.target = sources, target
 
     def __call__(self, t: float) -> None:
-        self.target.set(t, self.source.get(t))
+        values = self.target.values
+        for source, part in self.sources:
+            values[part] = source.get(t)
+        self.target.set(t)
 
 
 class _FunctionInput:
@@ -140,13 +149,18 @@ class FixedStepAlgorithm:
         step_simulators(self.method, self.order, self.incoming, self.slaves, t, self.h)
 
 
-def resolve_connections(structure: SystemStructure, block, targets) -> dict[str, list[_Transfer]]:
-    """The transfers into each simulator of ``targets``, in the structure's order of connections
-    (``block`` as in :func:`resolve_functions`)."""
-    incoming = {name: [] for name in targets}
-    for c in structure.connections:
-        if c.target in incoming:
-            incoming[c.target].append(_Transfer(block(c.source, c.source_variables), block(c.target, c.target_variables)))
+def resolve_connections(structure: SystemStructure, block, targets) -> dict[str, list[_Inputs]]:
+    """The inputs of each simulator of ``targets`` (a list of one :class:`_Inputs`, or empty), from
+    the structure's connections in their order (``block`` as in :func:`resolve_functions`)."""
+    incoming = {}
+    for name in targets:
+        sources, variables = [], []
+        for c in structure.connections:
+            if c.target == name:
+                sources.append((block(c.source, c.source_variables),
+                                slice(len(variables), len(variables) + len(c.target_variables))))
+                variables += c.target_variables
+        incoming[name] = [_Inputs(sources, block(name, variables))] if sources else []
     return incoming
 
 

@@ -199,9 +199,15 @@ class Execution(ExecutionBase):
                 slave.exit_initialization(self.start_time)
 
     # -- values ----------------------------------------------------------------
-    def block(self, simulator: str, variables, every: int = 1) -> "RealBlock":  # noqa: F821
+    def block(self, simulator: str, variables, every: int = 1, binary: str | None = None) -> "RealBlock":  # noqa: F821
         """The raw Real block of these variables (shared, cached reads). ``every``: how often the
-        caller reads it, in steps (a hint for :mod:`orchestrator.master.parallel`; unused here)."""
+        caller reads it, in steps (a hint for :mod:`orchestrator.master.parallel`; unused here).
+        ``binary``: the OSMP binary output standing for these variables, read through it instead
+        (a view of the FMU's buffer: copy what you keep)."""
+        if binary is not None:
+            from .algorithm import binary_block
+
+            return binary_block(self.slaves[simulator], binary, list(variables))
         return self.slaves[simulator].block(list(variables))
 
     def value(self, simulator: str, variable: str):

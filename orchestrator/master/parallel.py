@@ -564,12 +564,16 @@ class ParallelExecution(ExecutionBase):
         self._gather(workers, "leaving Initialization Mode")
 
     # -- values ----------------------------------------------------------------
-    def block(self, simulator: str, variables, every: int = 1):
+    def block(self, simulator: str, variables, every: int = 1, binary: str | None = None):
         """The Real block of these variables, read every ``every`` steps (k % every == 0) and at the
         end. A worker's is published then if asked for after :meth:`initialize` and before
-        :meth:`run`; asked for during initialization, it is read by a message."""
+        :meth:`run`; asked for during initialization, it is read by a message. ``binary`` (an
+        OSMP binary output standing for the variables) is used by the worker that publishes the
+        block if a function connection declares it too; the master reads shared memory anyway."""
         names = list(variables)
         if self.owner[simulator] == MASTER:
+            if binary is not None:
+                return binary_block(self.local.slaves[simulator], binary, names)
             return self.local.block(simulator, names)
         if not self.initialized:
             return _RemoteBlock(self, simulator, names)

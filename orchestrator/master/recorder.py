@@ -77,8 +77,8 @@ class Recorder:
     def _write(self, k: int, t: float) -> None:
         values = [repr(float(t))]
         for block in self.real_blocks:
-            values += [repr(v) for v in block.get(t).tolist()]
-        values += [str(read(t)) for read in self.integers]
+            values.extend(map(repr, block.get(t).tolist()))  # repr: the shortest string that reads back exactly
+        values.extend([str(read(t)) for read in self.integers])
         self.file.write(",".join(values) + "\n")
         self.file.flush()
         self.last_recorded = k

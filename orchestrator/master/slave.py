@@ -152,6 +152,7 @@ class Slave:
         self.component = None
         self.version = 0  # bumped whenever the outputs may have changed
         self._blocks: dict[tuple[str, ...], RealBlock] = {}
+        self._integers: dict[str, object] = {}  # integer_reader's readers
         dll = self.fmu.dll
         self.get_real, self.set_real, self.do_step_raw = dll.fmi2GetReal, dll.fmi2SetReal, dll.fmi2DoStep
 
@@ -230,19 +231,28 @@ class Slave:
             self._call(f"fmi2Set{kind}({names})", lambda: setter([i[0] for i in items], [i[1] for i in items]), t)
 
     def integer_reader(self, name: str):
-        """A function returning the Integer ``name`` through a raw, preallocated fmi2GetInteger."""
+        """A function returning the Integer ``name`` through a raw, preallocated fmi2GetInteger.
+
+        Like :meth:`RealBlock.get` it reads only if the instance stepped or had an input set
+        since its last read (the readers of one variable share that read)."""
+        if name in self._integers:
+            return self._integers[name]
         from fmpy.fmi2 import fmi2Integer
 
         vr = (fmi2ValueReference * 1)(self.reference(name, "Integer"))
         value = (fmi2Integer * 1)()
         raw = self.fmu.dll.fmi2GetInteger
+        seen = [-1]  # the instance's version at the last read
 
         def read(t: float) -> int:
-            status = raw(self.component, vr, 1, value)
-            if status > 1:
-                self.fail(f"fmi2GetInteger({name})", status, t)
+            if seen[0] != self.version:
+                status = raw(self.component, vr, 1, value)
+                if status > 1:
+                    self.fail(f"fmi2GetInteger({name})", status, t)
+                seen[0] = self.version
             return value[0]
 
+        self._integers[name] = read
         return read
 
     def get(self, name: str, t: float):

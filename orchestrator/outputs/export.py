@@ -49,7 +49,7 @@ def _initial_inputs(form: Formation) -> dict[str, dict[str, float]]:
     def capture(execution):
         for c in form.structure.connections:
             if form.roles[c.target] == "controller":
-                values = execution.block(c.target, c.target_variables).values
+                values = execution.block(c.target, c.target_variables).get(execution.start_time)  # as set
                 out.setdefault(c.target, {}).update(zip(c.target_variables, values.tolist()))
 
     try:

@@ -62,7 +62,8 @@ def weight_step(W, h, S, z2, h_Gamma, factors, neighbour_sum, degree, scratch):
     """
     keep, h_gamma = factors
     W *= keep
-    W += np.outer([a * z for a, z in zip(h_Gamma, z2)], S, out=scratch)
+    # np.outer's own arithmetic (a column times a row) without its Python wrapper
+    W += np.multiply(np.array([a * z for a, z in zip(h_Gamma, z2)])[:, None], S, out=scratch)
     if degree != 0.0:
         W += np.multiply(h_gamma, neighbour_sum, out=scratch)
     return W

@@ -144,3 +144,26 @@ def test_python_api_takes_a_scenario_object(tmp_path):
     assert result.exit_code == 0 and result.complete
     assert result.table()["time"][-1] == pytest.approx(1.0)
     assert set(result.summary["agents"]) == {"port", "starboard"}
+
+
+@pytest.mark.parametrize("argv, code", [
+    (["--help"], 0),
+    (["validate", "no_such_scenario.toml"], 2),
+    (["run", str(TWO), "--workers", "0"], 2),
+    (["run", str(TWO), "--stop-time", "0.05", "--no-plots", "--out", "run"], 0),
+])
+def test_the_console_script_ends_with_the_command_s_exit_code(tmp_path, argv, code):
+    """``orchestrator.cli:entry`` (the installed ``auh-formation``) runs the exit handlers, then
+    ``os._exit`` (D51): the code is the command's, the streams are flushed, no traceback."""
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-m", "orchestrator.cli", *argv], cwd=tmp_path, capture_output=True,
+                          text=True, timeout=300)
+    assert done.returncode == code, done.stderr
+    assert "Traceback" not in done.stderr
+    if code == 2:
+        assert done.stderr.strip().count("\n") == 0 and done.stderr.strip()  # one line, flushed
+    if argv[0] == "run" and code == 0:
+        summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+        assert summary["complete"] and "violations" in done.stdout  # the printed result reached the pipe

@@ -227,3 +227,23 @@ def test_the_workers_flag_is_checked_with_exit_2(tmp_path, capsys, flag, message
     assert code == 2
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_an_execution_runs_this_process_s_blas_on_one_thread_and_restores_it(workers):
+    """OpenBLAS's threads spun on the cores the workers step on (N = 64: 1.13x of one process with
+    them, 0.62x without); the limit holds while the execution is open, then the caller's is back."""
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    def blas_threads():
+        return [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
+
+    form = prepare(ring(4, workers, stop_time=0.02))
+    with threadpool_limits(limits=2, user_api="blas"):
+        assert blas_threads() and set(blas_threads()) == {2}
+        with execution_of(form) as execution:
+            execution.initialize()
+            assert execution.run(2).completed
+            assert set(blas_threads()) == {1}
+        assert set(blas_threads()) == {2}
+    assert_no_workers_left()

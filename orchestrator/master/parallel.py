@@ -44,10 +44,12 @@ from __future__ import annotations
 
 import math
 import multiprocessing
+import os
 import pickle
 import signal
 import time as wallclock
 from collections.abc import Callable
+from contextlib import contextmanager
 from dataclasses import dataclass
 from multiprocessing.connection import wait
 from multiprocessing.shared_memory import SharedMemory
@@ -57,7 +59,7 @@ import numpy as np
 
 from .algorithm import (FixedStepAlgorithm, binary_block, calculate_functions, propagate, resolve_connections,
                         resolve_functions, step_simulators)
-from .execution import ExecutionBase, read_descriptions, resolve_descriptions
+from .execution import SINGLE_THREADED_BLAS, ExecutionBase, read_descriptions, resolve_descriptions
 from .slave import BinaryBlock, SimulationError, Slave, unpack
 from .structure import StructureError, SystemStructure
 
@@ -317,6 +319,18 @@ class _Fixed:
         return self.values
 
 
+@contextmanager
+def _environment(values: dict[str, str]):
+    """``os.environ`` with ``values`` added where unset, restored afterwards."""
+    added = {key: value for key, value in values.items() if key not in os.environ}
+    os.environ.update(added)
+    try:
+        yield
+    finally:
+        for key in added:
+            os.environ.pop(key, None)
+
+
 # -- the worker process --------------------------------------------------------------
 @dataclass
 class _Plan:
@@ -488,7 +502,8 @@ class ParallelExecution(ExecutionBase):
             mine, theirs = context.Pipe()
             process = context.Process(target=_worker_main, args=(plan, theirs), daemon=True,
                                       name=f"cosim-worker-{index + 1}")
-            process.start()
+            with _environment(SINGLE_THREADED_BLAS):  # a spawned worker inherits os.environ
+                process.start()
             theirs.close()
             self.processes.append(process)
             self.conns.append(mine)

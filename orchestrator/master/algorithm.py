@@ -19,7 +19,6 @@ The algorithm knows connections and functions, never what the variables mean.
 
 from __future__ import annotations
 
-
 import numpy as np
 
 from .slave import BinaryBlock, RealBlock, Slave

@@ -583,8 +583,8 @@ class ParallelExecution(ExecutionBase):
         """The Real block of these variables, read every ``every`` steps (k % every == 0) and at the
         end. A worker's is published then if asked for after :meth:`initialize` and before
         :meth:`run`; asked for during initialization, it is read by a message. ``binary`` (an
-        OSMP binary output standing for the variables) is used by the worker that publishes the
-        block if a function connection declares it too; the master reads shared memory anyway."""
+        OSMP binary output standing for the variables): the worker that publishes the block reads
+        its FMU through it; the master reads shared memory anyway."""
         names = list(variables)
         if self.owner[simulator] == MASTER:
             if binary is not None:
@@ -592,7 +592,9 @@ class ParallelExecution(ExecutionBase):
             return self.local.block(simulator, names)
         if not self.initialized:
             return _RemoteBlock(self, simulator, names)
-        return self._entry(simulator, names, "Real", every)
+        proxy = self._entry(simulator, names, "Real", every)
+        proxy.entry.binary = proxy.entry.binary or binary  # the owner reads its FMU through it
+        return proxy
 
     def integer(self, simulator: str, variable: str, every: int = 1):
         """A reader ``read(t) -> int`` of one Integer variable (``every`` as for :meth:`block`)."""

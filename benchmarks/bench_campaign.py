@@ -109,4 +109,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    from orchestrator.master.slave import run_then_exit  # D51: no C-library teardown at exit
+
+    run_then_exit(main)

@@ -150,4 +150,6 @@ def draw(runs: list[dict], path: Path) -> Path:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from orchestrator.master.slave import run_then_exit  # D51: no C-library teardown at exit
+
+    run_then_exit(main)

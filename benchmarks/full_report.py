@@ -14,4 +14,6 @@ from orchestrator.cli import main  # noqa: E402
 
 if __name__ == "__main__":
     args = sys.argv[1:] or ["--out", "report"]
-    sys.exit(main(["report", *args]))
+    from orchestrator.master.slave import run_then_exit
+
+    run_then_exit(lambda: main(["report", *args]))

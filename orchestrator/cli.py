@@ -9,7 +9,6 @@ prints one line pointing to a log file that holds the traceback (exit 1).
 from __future__ import annotations
 
 import argparse
-import atexit
 import contextlib
 import datetime
 import math
@@ -441,25 +440,12 @@ COMMANDS = {"build": cmd_build, "validate": cmd_validate, "run": cmd_run, "plot"
             "docs": cmd_docs, "report": cmd_report, "sweep": cmd_sweep}
 
 def entry() -> None:
-    """The ``auh-formation`` console script: :func:`main`, then the process ends with its exit code.
+    """The ``auh-formation`` console script: :func:`main`, then the process ends with its exit code
+    without the C libraries' destructors, which can abort after a complete run
+    (:func:`~orchestrator.master.slave.exit_skipping_library_teardown`, docs/deviations.md D51)."""
+    from .master.slave import run_then_exit
 
-    Python's own exit handlers run (temporary folders, child processes, open streams); the
-    C libraries' teardown after them (``exit()``'s library destructors) is skipped with
-    ``os._exit``: in about one run in seven of a parallel benchmark that teardown aborted with
-    "corrupted double-linked list" inside numpy's bundled libgfortran, after every result was
-    written, turning a complete run into exit code 134 (docs/deviations.md D51).
-    """
-    try:
-        code = main()
-    except SystemExit as done:  # argparse: --help (0) and usage errors (2)
-        code = done.code if isinstance(done.code, int) else 0 if done.code is None else 1
-        if isinstance(done.code, str):
-            print(done.code, file=sys.stderr)
-    atexit._run_exitfuncs()
-    for stream in (sys.stdout, sys.stderr):
-        with contextlib.suppress(Exception):
-            stream.flush()
-    os._exit(code)
+    run_then_exit(main)
 
 
 if __name__ == "__main__":

@@ -100,3 +100,26 @@ def instance(fmus):
     yield make
     for inst in reversed(made):
         inst.close()
+
+
+# -- the end of a pytest process (docs/deviations.md D51) ---------------------------------------
+_SESSION = {}
+
+
+def pytest_sessionfinish(session, exitstatus):
+    _SESSION["exitstatus"] = int(exitstatus)
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_unconfigure(config):
+    """End a command-line pytest run with its exit status, after every report is written, without
+    the C libraries' destructors: pythonfmu's can abort the process at exit after every test
+    passed (:func:`orchestrator.master.slave.exit_skipping_library_teardown`). Not when pytest
+    runs inside another program (``pytest.main`` from a script or an IDE)."""
+    import sys
+
+    started_as_pytest = "pytest" in Path(sys.argv[0]).parts[-2:] or Path(sys.argv[0]).name in ("pytest", "py.test")
+    if "exitstatus" in _SESSION and started_as_pytest:
+        from orchestrator.master.slave import exit_skipping_library_teardown
+
+        exit_skipping_library_teardown(_SESSION["exitstatus"])

@@ -60,7 +60,7 @@ import numpy as np
 from .algorithm import (FixedStepAlgorithm, binary_block, calculate_functions, propagate, resolve_connections,
                         resolve_functions, step_simulators)
 from .execution import SINGLE_THREADED_BLAS, ExecutionBase, read_descriptions, resolve_descriptions
-from .slave import BinaryBlock, SimulationError, Slave, unpack
+from .slave import BinaryBlock, SimulationError, Slave, exit_skipping_library_teardown, unpack
 from .structure import StructureError, SystemStructure
 
 MASTER = -1  # owner index of the master process's simulators
@@ -347,7 +347,8 @@ class _Plan:
 
 
 def _worker_main(plan: _Plan, conn) -> None:
-    """A worker: serve the master's commands, then one byte per step, until the quit byte."""
+    """A worker: serve the master's commands, then one byte per step, until the quit byte; then the
+    process ends without the C libraries' destructors (:func:`exit_skipping_library_teardown`)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole process group; the master decides
     logs: list = []
     log = (lambda instance, status, text: logs.append((instance, status, text))) if plan.log else None
@@ -364,6 +365,7 @@ def _worker_main(plan: _Plan, conn) -> None:
             state["partition"].data = None
         if state["memory"] is not None:
             state["memory"].close()
+    exit_skipping_library_teardown(0)
 
 
 def _serve(plan: _Plan, conn, state: dict, logs: list) -> None:

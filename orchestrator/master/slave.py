@@ -35,6 +35,44 @@ def status_name(status: int) -> str:
     return STATUS[status] if 0 <= status < len(STATUS) else str(status)
 
 
+def exit_skipping_library_teardown(code: int) -> None:
+    """End this process with ``code`` after Python's exit handlers, without the C libraries' destructors.
+
+    A process that loaded pythonfmu 0.7 binaries can abort at exit ("corrupted double-linked
+    list" in glibc, inside numpy's libgfortran ``close_units``): a core dump shows a free heap
+    chunk whose back pointer was decremented by one, as when a ``std::shared_ptr`` is released
+    after its control block was freed, here by a destructor that runs at ``exit()`` before
+    libgfortran's (docs/deviations.md D51). Python's ``atexit`` handlers (temporary folders,
+    child processes) run first; then the streams are flushed and ``os._exit`` ends the process.
+    """
+    import atexit
+    import os
+    import sys
+
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except Exception:
+            pass
+    os._exit(code)
+
+
+def run_then_exit(main) -> None:
+    """Call ``main()`` (a command's entry point returning its exit code, or raising SystemExit) and end
+    the process with that code through :func:`exit_skipping_library_teardown`."""
+    import sys
+
+    try:
+        code = main()
+    except SystemExit as done:  # argparse's --help (0) and usage errors (2); SystemExit("message")
+        code = done.code
+    if isinstance(code, str):
+        print(code, file=sys.stderr)
+        code = 1
+    exit_skipping_library_teardown(0 if code is None else int(code))
+
+
 def unpack(fmu_path) -> str:
     """Extract an FMU once per process (by content hash) and return the folder."""
     import atexit

@@ -171,7 +171,7 @@ class Formation:
         counters = [execution.integer(a.controller, REVISION, s.exchange_every) if execution.has(a.controller, REVISION)
                     else None for a in self.agents]
         t_f = np.nan_to_num(self.controller_values(execution, "t_f"), nan=-math.inf).max()
-        pointer = BINARY[0] if execution.has(self.agents[0].controller, f"{BINARY[0]}.base.lo") else None
+        pointer = pointer_prefix(self.descriptions["controller"], BINARY[0])
         weights = [execution.block(a.controller, names, s.output_every, pointer) for a in self.agents]
         return CommunicationMonitor([a.name for a in self.agents], weights, counters, s.exchange_every,
                                     s.output_every, s.steps, float(t_f))
@@ -284,13 +284,17 @@ def exchange_function(scenario: Scenario, dimension: int):
                            period)
 
 
+def pointer_prefix(md, prefix: str) -> str | None:
+    """``prefix`` if the FMU has the OSMP binary variable ``prefix`` (``<prefix>.base.lo``, ...), else None."""
+    return prefix if any(v.name == f"{prefix}.base.lo" for v in md.modelVariables) else None
+
+
 def _add_exchange(structure: SystemStructure, agents, scenario: Scenario, nodes: int, md):
     """The weight exchange as one function (see the module docstring); None if nobody listens."""
     A = scenario.adjacency
     out_names, in_names = weight_ports(nodes)
     revision = REVISION if any(v.name == REVISION and v.causality == "output" for v in md.modelVariables) else None
-    outputs, inputs = (prefix if f"{prefix}.base.lo" in {v.name for v in md.modelVariables} else None
-                       for prefix in BINARY)
+    outputs, inputs = (pointer_prefix(md, prefix) for prefix in BINARY)
     if not A.any():  # nobody listens: every W_sum stays at its start value 0
         return None
     function = exchange_function(scenario, DOF * nodes)

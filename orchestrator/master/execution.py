@@ -22,7 +22,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from .algorithm import FixedStepAlgorithm
+from .algorithm import FixedStepAlgorithm, binary_block
 from .slave import SimulationError, Slave, unpack
 from .structure import SystemStructure
 
@@ -224,8 +224,6 @@ class Execution(ExecutionBase):
         ``binary``: the OSMP binary output standing for these variables, read through it instead
         (a view of the FMU's buffer: copy what you keep)."""
         if binary is not None:
-            from .algorithm import binary_block
-
             return binary_block(self.slaves[simulator], binary, list(variables))
         return self.slaves[simulator].block(list(variables))
 

@@ -158,22 +158,15 @@ class SharedInteger(SharedBlock):
         return int(self.get(t)[0])
 
 
-class _IntegerBlock:
-    """Integer outputs of one instance read with one raw ``fmi2GetInteger`` (worker side)."""
+class _IntegerSource:
+    """An Integer output of an own simulator as a one-value source of a :class:`_Publisher`, read
+    through the slave's shared reader (one ``fmi2GetInteger`` a step for the revision gate too)."""
 
-    def __init__(self, slave: Slave, names):
-        from fmpy.fmi2 import fmi2Integer, fmi2ValueReference
+    def __init__(self, read):
+        self.read = read
 
-        self.slave, self.names, self.n = slave, list(names), len(names)
-        self.vr = (fmi2ValueReference * self.n)(*[slave.reference(n, "Integer") for n in names])
-        self.buffer = (fmi2Integer * self.n)()
-        self.raw = slave.fmu.dll.fmi2GetInteger
-
-    def get(self, t: float) -> np.ndarray:
-        status = self.raw(self.slave.component, self.vr, self.n, self.buffer)
-        if status > 1:
-            self.slave.fail(f"fmi2GetInteger({self.names[0]})", status, t)
-        return np.array(self.buffer[:], dtype=np.float64)
+    def get(self, t: float) -> int:
+        return self.read(t)
 
 
 class _Publisher:
@@ -203,12 +196,12 @@ class _SetInput:
 
     def __init__(self, entry: Entry, data: np.ndarray, target):
         self.values, self.flag, self.target = entry.views(data)[0], entry.flag(data), target
-        self.attached = False
+        self.binary, self.attached = isinstance(target, BinaryBlock), False
 
     def __call__(self, t: float) -> None:
         if self.flag[0]:
             self.flag[0] = 0.0
-            if not isinstance(self.target, BinaryBlock):
+            if not self.binary:
                 self.target.set(t, self.values)
             elif not self.attached:  # before, the FMU keeps its Real inputs' values
                 self.target.attach(t)
@@ -236,7 +229,10 @@ class _Partition:
         self.publishers, self.inputs, self.incoming = [], [], {}
         self.data = None
 
-    def block(self, simulator: str, variables):
+    def block(self, simulator: str, variables, binary: str | None = None):
+        """An own simulator's Real block, or (``binary``) the OSMP binary output standing for it."""
+        if binary is not None:
+            return binary_block(self.slaves[simulator], binary, list(variables))
         return self.slaves[simulator].block(list(variables))
 
     def enter_initialization(self, t0: float, wanted: list[tuple[str, tuple]]) -> dict:
@@ -288,10 +284,11 @@ class _Partition:
                           else slave.block(list(e.names)))
                 self.inputs.append(_SetInput(e, data, target))
             elif e.kind == "Integer":
-                self.publishers.append(_Publisher(e, _IntegerBlock(slave, e.names), data))
+                (name,) = e.names  # an Integer entry holds one variable (a revision counter)
+                self.publishers.append(_Publisher(e, _IntegerSource(slave.integer_reader(name)), data))
             else:
                 gate = slave.integer_reader(e.gate) if e.gate else None
-                source = binary_block(slave, e.binary, list(e.names)) if e.binary else slave.block(list(e.names))
+                source = self.block(e.simulator, e.names, e.binary)
                 self.publishers.append(_Publisher(e, source, data, gate))
 
     def step(self, method: str, k: int, t: float, h: float) -> None:
@@ -589,9 +586,7 @@ class ParallelExecution(ExecutionBase):
         its FMU through it; the master reads shared memory anyway."""
         names = list(variables)
         if self.owner[simulator] == MASTER:
-            if binary is not None:
-                return binary_block(self.local.slaves[simulator], binary, names)
-            return self.local.block(simulator, names)
+            return self.local.block(simulator, names, binary)
         if not self.initialized:
             return _RemoteBlock(self, simulator, names)
         proxy = self._entry(simulator, names, "Real", every)

@@ -108,12 +108,14 @@ class FmuLog:
 
 def execution_of(form: Formation, log=None):
     """The execution of a formation: one process, or :class:`ParallelExecution` over
-    ``scenario.workers`` processes (the same numbers)."""
+    ``scenario.workers`` processes (the same numbers): this one, which steps the last (smallest)
+    block of agents besides the leader, the observers and the functions, and ``workers - 1``
+    spawned workers (docs/deviations.md D50)."""
     workers = form.scenario.workers
     if workers > 1:
         from .master.parallel import ParallelExecution
 
-        return ParallelExecution(form.structure, form.algorithm(), form.partition(workers), form.fmu_descriptions, log)
+        return ParallelExecution(form.structure, form.algorithm(), form.partition(workers)[:-1], form.fmu_descriptions, log)
     return Execution(form.structure, form.algorithm(), form.fmu_descriptions, log)
 
 

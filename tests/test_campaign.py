@@ -434,6 +434,25 @@ def test_dead_worker_is_replaced_and_its_case_retried_once(tmp_path):
     assert any(m.startswith(result.rows[1]["id"]) for m in retried) and len(retried) <= 2
 
 
+@pytest.mark.scenario
+def test_a_case_written_just_before_ctrl_c_is_kept_as_finished(tmp_path, monkeypatch):
+    """The Ctrl-C can land between a case's summary.json and its row in campaign.csv: the row
+    must still say the case finished (its summary is complete on disk), so --resume skips it."""
+    write_case = campaign._write_case
+
+    def then_ctrl_c(out, case, result):
+        record = write_case(out, case, result)
+        raise KeyboardInterrupt  # as the signal would, before the table knows the case
+
+    monkeypatch.setattr(campaign, "_write_case", then_ctrl_c)
+    path = write(tmp_path, SWEEP.replace("runs = 2", "runs = 1"))
+    result = campaign.run_campaign(path, tmp_path / "out", workers=1, plots=False, log=lambda text: None)
+    assert result.interrupted and result.exit_code == 1
+    rows = read_csv(tmp_path / "out" / "campaign.csv")
+    assert [r["status"] for r in rows] == [result.rows[0]["status"], "interrupted"]
+    assert rows[0]["status"] in ("ok", "failed") and rows[0]["wall_time"] != ""
+
+
 # -- the build lock ----------------------------------------------------------------
 BUILD = "from orchestrator.tooling.build import build_all; import sys; build_all(sys.argv[1], names=['leader'])"
 

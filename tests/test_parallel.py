@@ -17,7 +17,8 @@ from numpy.testing import assert_allclose
 from conftest import ROOT
 from orchestrator.cli import main
 from orchestrator.formation.scenario import ScenarioError, parse_scenario
-from orchestrator.master.parallel import MASTER, assign_owners, check_partition
+from orchestrator.master.parallel import MASTER, SPIN_TIMEOUT, assign_owners, check_partition
+from orchestrator.master.slave import BinaryBlock
 from orchestrator.master.structure import Connection, Simulator, StructureError, SystemStructure
 from orchestrator.runner import execution_of, prepare, run_scenario
 
@@ -82,18 +83,37 @@ def test_results_equal_one_process_byte_for_byte(tmp_path, agents, workers, algo
 
 
 def test_workers_move_the_weights_through_the_pointer_ports(tmp_path):
-    """In a worker the controller's W_hat buffer is copied into shared memory and W_sum is read
-    from its slot by address (valid there: the slot is mapped in the worker), not 1,200 Reals each."""
+    """In the worker the controller's W_hat buffer is copied into shared memory and W_sum is read
+    from its slot by address (valid there: the slot is mapped in the worker); the master's own
+    controllers use their pointers directly. Never 1,200 Reals each way."""
     form = prepare(ring(4, 2, stop_time=0.03))
     with execution_of(form) as execution:
         execution.initialize()
         outcome = execution.run(3)
         entries = list(execution.entries.values())
+        ((_, inputs, outputs, _),) = execution.functions
+        owner = dict(execution.owner)
+        assert len(execution.workers) == 1  # 2 processes step the agents: the master and one worker
     assert outcome.completed
+    assert [n for n, w in owner.items() if w == MASTER] == ["auh3_controller", "auh3_plant", "auh4_controller",
+                                                            "auh4_plant", "leader"]
     weights = {(e.kind, e.binary) for e in entries if e.names[0].startswith(("W_hat[", "W_sum["))}
     assert weights == {("Real", "W_hat"), ("input", "W_sum")}
-    assert sum(e.binary is not None for e in entries) == 2 * 4  # every controller, both directions
+    assert sum(e.binary is not None for e in entries) == 2 * 2  # the worker's two controllers, both directions
+    mine = {"auh3_controller", "auh4_controller"}
+    assert {i.source.slave.name for i in inputs if isinstance(i.source, BinaryBlock)} == mine
+    assert {o.binary.slave.name for o in outputs if o.binary is not None} == mine
     assert_no_workers_left()
+
+
+@pytest.mark.parametrize("cores, processes, spins", [(2, 2, True), (2, 3, False), (4, 4, True), (1, 2, False)])
+def test_processes_poll_between_the_steps_only_when_each_has_a_core(monkeypatch, cores, processes, spins):
+    """D53: polling instead of sleeping pays when every process has a core, and would take the
+    core from a stepping process otherwise."""
+    monkeypatch.setattr(os, "cpu_count", lambda: cores)
+    execution = execution_of(prepare(ring(4, processes)))  # not entered: no process started
+    assert len(execution.partition) == processes - 1
+    assert execution.spin == (SPIN_TIMEOUT if spins else 0.0)
 
 
 def test_a_failing_plant_in_a_worker_ends_with_exit_1_and_the_same_partial_table(tmp_path, capsys):
@@ -117,15 +137,15 @@ def test_a_failing_plant_in_a_worker_ends_with_exit_1_and_the_same_partial_table
 def test_a_worker_that_dies_ends_the_run_with_an_error_naming_it(tmp_path):
     killed = []
 
-    def kill_worker_2(k, t):
+    def kill_the_worker(k, t):
         if k == 5:
-            pid = next(p.pid for p in multiprocessing.active_children() if p.name == "cosim-worker-2")
+            pid = next(p.pid for p in multiprocessing.active_children() if p.name == "cosim-worker-1")
             os.kill(pid, 9)
             killed.append(pid)
 
-    result = run_scenario(ring(4, 2, stop_time=0.2), tmp_path / "dead", progress=kill_worker_2)
+    result = run_scenario(ring(4, 2, stop_time=0.2), tmp_path / "dead", progress=kill_the_worker)
     assert result.exit_code == 1 and not result.complete
-    assert "worker 2 (auh3_controller .. auh4_plant" in result.summary["error"]
+    assert "worker 1 (auh1_controller .. auh2_plant" in result.summary["error"]
     assert "died with exit code -9 during step 5" in result.summary["error"]
     assert result.outcome.steps == 5
     assert result.table()["time"][-1] == pytest.approx(0.0)  # rows every 0.1 s; step 5 was mid-way
@@ -150,7 +170,7 @@ def test_stop_ends_cleanly_with_the_same_table_and_no_worker_left(tmp_path, stop
         assert result.summary["error"].startswith("interrupted")
         tables[k] = (tmp_path / f"s{k}" / "results.csv").read_bytes()
         if k > 1:
-            assert len(pids) == 2
+            assert len(pids) == 1  # the master steps the other two agents
             assert_no_workers_left(pids)
     assert tables[1] == tables[2]  # including the last completed step, off the output grid
 

@@ -411,6 +411,10 @@ def _gather(client, plan: Plan, todo: list[Case], out: Path, rows: dict, keep_ta
                                                               for c in plan.cases], _value_columns(plan)))
             progress(rows)
     except KeyboardInterrupt:
+        for case in todo:  # written (atomically) just before the Ctrl-C, not in the table yet
+            record = None if case.id in rows else _read_record(out / "cases" / case.id / "summary.json")
+            if record is not None:
+                rows[case.id] = make_row(case, record)
         log("auh-formation: interrupted; finished cases kept, campaign.csv written")
         client.cancel(list(futures))
         return True

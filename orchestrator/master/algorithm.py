@@ -187,8 +187,9 @@ def resolve_functions(structure: SystemStructure, block, integer, binary=None) -
         for c in structure.function_inputs:
             if c.function != f.name:
                 continue
-            source = (binary(c.source, c.binary, c.source_variables) if c.binary and binary
-                      else block(c.source, c.source_variables))
+            source = binary(c.source, c.binary, c.source_variables) if c.binary and binary else None
+            if source is None:
+                source = block(c.source, c.source_variables)
             inputs.append(_FunctionInput(source, f.port(c.port)[c.offset:c.offset + len(c.source_variables)], c.port,
                                          integer(c.source, c.revision) if c.revision else None))
         outputs = []

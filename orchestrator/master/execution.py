@@ -109,13 +109,12 @@ class ExecutionBase:
         ends at the last completed step, marked interrupted. A SimulationError with a true
         ``after_step`` attribute failed after its step had completed.
         """
-        algorithm, observers = self.algorithm, self.observers
+        algorithm = self.algorithm
         wall0 = wallclock.perf_counter()
         done, stepping = 0, False
         try:
             self._start_run()
-            for obs in observers:
-                obs.observe(0, algorithm.start)
+            self._observe(0, algorithm.start)
             for k in range(steps):
                 if stop is not None and stop():
                     raise KeyboardInterrupt
@@ -124,16 +123,21 @@ class ExecutionBase:
                 stepping = False
                 done = k + 1
                 t_next = algorithm.time(done)
-                for obs in observers:
-                    obs.observe(done, t_next)
+                self._observe(done, t_next)
                 if progress is not None:
                     progress(done, t_next)
+            self._settle()
             wall = wallclock.perf_counter() - wall0
             self._end_run(True)
             return Outcome(True, steps, algorithm.time(steps), wall)
         except (SimulationError, KeyboardInterrupt) as err:
             if getattr(err, "after_step", False):
                 done, stepping = done + 1, False
+            if not stepping:
+                try:
+                    self._settle()
+                except SimulationError:  # the first failure is the one to report
+                    pass
             self._end_run(not stepping)
             t_done = algorithm.time(done)
             interrupted = isinstance(err, KeyboardInterrupt)
@@ -142,6 +146,15 @@ class ExecutionBase:
 
     def _start_run(self) -> None:
         """Before the first observation (the data paths are complete)."""
+
+    def _observe(self, k: int, t: float) -> None:
+        """The observers at ``k`` completed steps, time ``t`` (s): here at once; an execution may
+        defer them into its next step (:meth:`_settle` runs what is deferred)."""
+        for obs in self.observers:
+            obs.observe(k, t)
+
+    def _settle(self) -> None:
+        """Run any deferred observation (before the run ends at a completed step)."""
 
     def _step(self, k: int) -> None:
         raise NotImplementedError

@@ -10,15 +10,22 @@ The same life cycle and interface as :class:`~orchestrator.master.execution.Exec
 
 Each worker (a ``spawn`` process) loads the FMUs of its simulators with fmpy through
 :class:`~orchestrator.master.slave.Slave`; the master process keeps the simulators of no
-worker and evaluates the functions. Per macro step ``k``:
+worker (a formation's master steps a share of the agents itself, see
+:func:`orchestrator.runner.execution_of`) and evaluates the functions. Per macro step ``k``:
 
 1. the master calculates the functions from the outputs at ``t_k`` and writes their
    outputs (with a "set me" flag) into shared memory;
-2. it sends one byte to each worker; every process steps its simulators in the global
+2. it sends one byte to each worker; every worker steps its simulators in the global
    order (Gauss-Seidel or Jacobi, :func:`~orchestrator.master.algorithm.step_simulators`),
    reading the outputs of other processes at ``t_k`` from shared memory, and then
    *publishes* its outputs at ``t_{k+1}``;
-3. each worker answers one byte (or, on failure, the error); then the observers run.
+3. meanwhile the master runs the observers at ``t_k`` (deferred from the end of step
+   ``k - 1``: its own simulators have not stepped yet, and the workers publish into the
+   other slot), then steps its own simulators the same way;
+4. each worker answers one byte (or, on failure, the error).
+
+Between the bytes of a step a process polls its pipe for up to :data:`SPIN_TIMEOUT` before it
+blocks, when there are no more processes than cores (docs/deviations.md D53).
 
 Shared memory holds one slot per published block (one ``fmi2GetReal`` per block and
 step): the outputs another process reads through a connection (two slots, ``t_k`` and
@@ -26,9 +33,10 @@ step): the outputs another process reads through a connection (two slots, ``t_k`
 function inputs and their revision counters (a connection that declares an OSMP binary
 variable moves through it: the owner copies the FMU's buffer into the slot, or hands the FMU
 the slot's address, valid in the owner's process), and the blocks the observers asked for with
-:meth:`ParallelExecution.block` before :meth:`ParallelExecution.run` (one slot: they are read while
-the workers wait). A block read only by revision-gated function inputs is read from its FMU
-only when its counter moved, as in one process.
+:meth:`ParallelExecution.block` before :meth:`ParallelExecution.run` (two slots: they are read
+while the workers step). A block read only by revision-gated function inputs is read from its
+FMU only when its counter moved, as in one process. An observer that fails while the workers
+step ends the run inside that step (``Outcome.mid_step``).
 
 The numbers equal one process bit for bit when every connection between two processes
 comes from a simulator that steps *later* in the order than its target (it then reads the
@@ -66,6 +74,20 @@ from .structure import StructureError, SystemStructure
 MASTER = -1  # owner index of the master process's simulators
 STEP, QUIT, OK = b"s", b"q", b"\x00"
 SHUTDOWN_TIMEOUT = 10.0  # s a worker gets to free its instances after the quit byte
+#: s a process polls for the next byte of a step before it blocks in the kernel (when there are no
+#: more processes than cores): a process that sleeps between the steps wakes up late (D53)
+SPIN_TIMEOUT = 0.002
+
+
+def _spin(conns, seconds: float) -> None:
+    """Poll ``conns`` without sleeping until one is readable or ``seconds`` have passed."""
+    if seconds <= 0:
+        return
+    deadline = wallclock.perf_counter() + seconds
+    while wallclock.perf_counter() < deadline:
+        for conn in conns:
+            if conn.poll():
+                return
 
 
 # -- the shared-memory layout ------------------------------------------------------
@@ -341,6 +363,7 @@ class _Plan:
     start: float
     h: float
     log: bool
+    spin: float = 0.0  # s, see SPIN_TIMEOUT
 
 
 def _worker_main(plan: _Plan, conn) -> None:
@@ -374,6 +397,7 @@ def _serve(plan: _Plan, conn, state: dict, logs: list) -> None:
         partition.publish(0, plan.start)
 
     while True:
+        _spin((conn,), plan.spin)
         message = conn.recv_bytes()
         if message == STEP:
             k = clock.k
@@ -488,6 +512,8 @@ class ParallelExecution(ExecutionBase):
         self.memory = self.data = None
         self.failure: str | None = None
         self.initialized = False
+        # this process and the workers each on a core of their own: poll, do not sleep, between steps
+        self.spin = SPIN_TIMEOUT if len(self.partition) + 1 <= (os.cpu_count() or 1) else 0.0
 
     # -- life cycle ------------------------------------------------------------
     def open(self) -> None:
@@ -497,7 +523,7 @@ class ParallelExecution(ExecutionBase):
             fmus = {Path(self.structure.simulator(n).fmu) for n in names}
             plan = _Plan(index, names, SystemStructure(self.structure.simulators, self.structure.connections),
                          sorted(fmus), self.algorithm.method, self.algorithm.start, self.algorithm.h,
-                         self.log is not None)
+                         self.log is not None, self.spin)
             mine, theirs = context.Pipe()
             process = context.Process(target=_worker_main, args=(plan, theirs), daemon=True,
                                       name=f"cosim-worker-{index + 1}")
@@ -615,6 +641,16 @@ class ParallelExecution(ExecutionBase):
     # -- running ---------------------------------------------------------------
     def _start_run(self) -> None:
         self.functions = self._attach()
+        self._deferred = None
+
+    def _observe(self, k: int, t: float) -> None:
+        self._deferred = (k, t)  # run inside the next step, while the workers step (see _step)
+
+    def _settle(self) -> None:
+        if self._deferred is not None:
+            k, t = self._deferred
+            self._deferred = None
+            super()._observe(k, t)
 
     def _step(self, k: int) -> None:
         """Macro step ``k`` over every process (see the module docstring)."""
@@ -624,6 +660,9 @@ class ParallelExecution(ExecutionBase):
         for conn in self.conns:
             conn.send_bytes(STEP)
         self.pending.update(range(len(self.conns)))
+        # the observers at t_k while the workers step: they publish t_{k+1} into the other slot,
+        # and this process's own simulators step only after the observers
+        self._settle()
         local.step(method, k, t, h)
         local.publish(k + 1, t + h)
         self._finish_step(k)
@@ -687,7 +726,12 @@ class ParallelExecution(ExecutionBase):
                 return self.local.slaves[simulator].integer_reader(variable)
             return SharedInteger(self.entries[(simulator, (variable,), "Integer")], self.clock, self._failed, self.data)
 
-        return resolve_functions(self.structure, block, integer)
+        def binary(simulator, prefix, variables, values=None):
+            if self.owner[simulator] != MASTER:
+                return None  # a pointer of another process: the shared slot (its owner uses the pointer)
+            return binary_block(self.local.slaves[simulator], prefix, list(variables), values)
+
+        return resolve_functions(self.structure, block, integer, binary)
 
     def _failed(self) -> str | None:
         return self.failure
@@ -732,7 +776,7 @@ class ParallelExecution(ExecutionBase):
         new = (simulator, tuple(names), kind) not in self.entries
         entry = self._declare(simulator, names, kind)
         entry.every = every if new and not entry.ungated else math.gcd(entry.every, every)
-        entry.ungated = True
+        entry.ungated, entry.slots = True, 2  # read at t_k while the owner publishes t_{k+1} (see _step)
         self.proxies.append(proxy(entry, self.clock, self._failed))
         return self.proxies[-1]
 
@@ -779,6 +823,7 @@ class ParallelExecution(ExecutionBase):
         waiting = {self.conns[w]: w for w in workers}
         sentinels = {self.processes[w].sentinel: w for w in workers}
         while waiting:
+            _spin(waiting, self.spin)
             for ready in wait(list(waiting) + list(sentinels)):
                 if ready in waiting:
                     w = waiting.pop(ready)

@@ -12,8 +12,14 @@ run the same cases with :func:`orchestrator.runner.run_scenario`:
   (``total``) and without the start (``cases``: from the cluster being up to the return,
   its stop included).
 
-Prints the medians over ``--repeat``, the ratios sequential / campaign of the medians and the
-median of the per-repeat ratios (robust to a load that drifts between repeats). The issue's
+* ``pool`` (the machine's ceiling, no Dask): the same runs on a
+  ``concurrent.futures.ProcessPoolExecutor`` of ``--workers`` spawned processes, its start and
+  shutdown included: what plain worker processes reach on this machine, so the campaign's
+  own cost is the gap between ``pool`` and ``campaign``.
+
+Prints the medians over ``--repeat``, the ratios sequential / campaign (and sequential / pool)
+of the medians and the median of the per-repeat ratios (robust to a load that drifts between
+repeats). The issue's
 target is a speed-up >= 1.7x on 2 workers; on a machine shared with other jobs the
 workers get less than a core each, so say how loaded the machine was (load average).
 """
@@ -59,6 +65,26 @@ def sequential(cases: int, stop_time: float, work: Path) -> float:
     return time.perf_counter() - wall0
 
 
+def _run_one(gamma: float, stop_time: float, out: Path) -> bool:
+    """One case in a pool process (module level: the spawned processes import it)."""
+    scenario = with_overrides(load_scenario(TWO_AUH), {"simulation.stop_time": stop_time,
+                                                       "controller.parameters.Gamma": gamma})
+    return run_scenario(scenario, out_dir=out).complete
+
+
+def pool(cases: int, workers: int, stop_time: float, work: Path) -> float:
+    """The cases on a plain process pool, its start and shutdown included."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    wall0 = time.perf_counter()
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as executor:
+        done = list(executor.map(_run_one, gammas(cases), [stop_time] * cases,
+                                 [work / f"p{i}" for i in range(cases)]))
+    assert all(done)
+    return time.perf_counter() - wall0
+
+
 def campaign(cases: int, workers: int, stop_time: float, work: Path) -> tuple[float, float]:
     sweep = work / "bench.toml"
     sweep.write_text(sweep_text(cases, stop_time))
@@ -80,7 +106,7 @@ def main() -> None:
     parser.add_argument("--stop-time", type=float, default=30.0)
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args()
-    seq, total, inner = [], [], []
+    seq, total, inner, plain = [], [], [], []
     with tempfile.TemporaryDirectory(prefix="bench_campaign_") as tmp:
         run_scenario(with_overrides(load_scenario(TWO_AUH), {"simulation.stop_time": 0.5}), out_dir=Path(tmp) / "warm")
         for r in range(args.repeat):
@@ -89,21 +115,25 @@ def main() -> None:
             t, c = campaign(args.cases, args.workers, args.stop_time, work)
             total.append(t)
             inner.append(c)
+            plain.append(pool(args.cases, args.workers, args.stop_time, work))
             print(f"repeat {r + 1}: sequential {seq[-1]:.1f} s, campaign {t:.1f} s (cases {c:.1f} s), "
-                  f"load average {os.getloadavg()[0]:.1f}", flush=True)
+                  f"plain pool {plain[-1]:.1f} s, load average {os.getloadavg()[0]:.1f}", flush=True)
     m = {"sequential": statistics.median(seq), "campaign_total": statistics.median(total),
-         "campaign_cases": statistics.median(inner)}
+         "campaign_cases": statistics.median(inner), "pool": statistics.median(plain)}
     # paired ratios (each repeat's two sides ran minutes apart): robust to a load that drifts between repeats
     m |= {"speedup_paired": statistics.median(a / b for a, b in zip(seq, total)),
-          "speedup_paired_cases": statistics.median(a / b for a, b in zip(seq, inner))}
+          "speedup_paired_cases": statistics.median(a / b for a, b in zip(seq, inner)),
+          "speedup_paired_pool": statistics.median(a / b for a, b in zip(seq, plain))}
     m |= {"speedup_total": m["sequential"] / m["campaign_total"], "speedup_cases": m["sequential"] / m["campaign_cases"],
+          "speedup_pool": m["sequential"] / m["pool"],
           "cases": args.cases, "workers": args.workers, "stop_time": args.stop_time, "repeat": args.repeat,
           "cpu_count": os.cpu_count(), "load_average_1min": os.getloadavg()[0]}
     print(f"median of {args.repeat}: {args.cases} cases of two_auh ({args.stop_time:g} s): sequential "
           f"{m['sequential']:.1f} s, campaign on {args.workers} workers {m['campaign_total']:.1f} s with the cluster's "
           f"start and stop ({m['campaign_cases']:.1f} s of cases): speed-up {m['speedup_total']:.2f}x "
           f"({m['speedup_cases']:.2f}x without start and stop); median of the per-repeat ratios "
-          f"{m['speedup_paired']:.2f}x ({m['speedup_paired_cases']:.2f}x)")
+          f"{m['speedup_paired']:.2f}x ({m['speedup_paired_cases']:.2f}x); a plain process pool, no Dask (the machine's "
+          f"ceiling): {m['pool']:.1f} s, {m['speedup_pool']:.2f}x (per-repeat {m['speedup_paired_pool']:.2f}x)")
     if args.json:
         args.json.write_text(json.dumps(m, indent=2))
 

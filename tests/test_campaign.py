@@ -453,6 +453,23 @@ def test_a_case_written_just_before_ctrl_c_is_kept_as_finished(tmp_path, monkeyp
     assert rows[0]["status"] in ("ok", "failed") and rows[0]["wall_time"] != ""
 
 
+def _pace() -> dict:
+    import dask
+    import distributed  # noqa: F401 (registers its defaults)
+
+    return {key: dask.config.get(key) for key in campaign.LOCAL_CLUSTER_PACE}
+
+
+def test_the_local_cluster_s_workers_run_at_the_campaign_s_pace():
+    """D54: the settings reach the worker processes the command starts (their config comes from
+    the nanny), and do not outlive the engine in this process."""
+    before = _pace()
+    with campaign.engine(2, None, lambda text: None) as client:
+        paces = client.run(_pace)
+    assert len(paces) == 2 and all(p == campaign.LOCAL_CLUSTER_PACE for p in paces.values())
+    assert _pace() == before != campaign.LOCAL_CLUSTER_PACE
+
+
 # -- the build lock ----------------------------------------------------------------
 BUILD = "from orchestrator.tooling.build import build_all; import sys; build_all(sys.argv[1], names=['leader'])"
 

@@ -345,6 +345,18 @@ def _write_case(out: Path, case: Case, result: dict) -> dict:
     return record
 
 
+#: The periodic work of the LocalCluster's processes, paced for cases that run for seconds (D54).
+#: Dask's defaults suit short tasks; here each tick takes the GIL from the case's thread (a
+#: worker) or a core from the workers (the scheduler's process). Measured on 2 cores: a case in
+#: a worker 6-8 % faster, as fast as in a plain process pool.
+LOCAL_CLUSTER_PACE = {
+    "distributed.worker.profile.interval": "100ms",  # the dashboard's profile: a sample each 100 ms, not 10
+    "distributed.admin.tick.interval": "1s",  # the event loop's blocked-loop watchdog (20 ms)
+    "distributed.admin.system-monitor.interval": "5s",  # the dashboard's CPU and memory plots (500 ms)
+    "distributed.worker.memory.monitor-interval": "2s",  # the nannies' memory limit check (100 ms)
+}
+
+
 @contextlib.contextmanager
 def engine(workers: int | None, scheduler: str | None, log):
     """A ``distributed.Client``: of a LocalCluster of ``workers`` one-thread processes started
@@ -354,7 +366,8 @@ def engine(workers: int | None, scheduler: str | None, log):
 
     cluster = None
     with dask.config.set({"distributed.scheduler.allowed-failures": 0,  # we retry a dead worker's case once (D34)
-                          "distributed.scheduler.worker-saturation": 1.0}):  # one case per worker at a time
+                          "distributed.scheduler.worker-saturation": 1.0,  # one case per worker at a time
+                          **(LOCAL_CLUSTER_PACE if scheduler is None else {})}):
         try:
             if scheduler is None:
                 with warnings.catch_warnings():  # "port 8787 in use": the address we print says where it went

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import weakref
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -338,21 +339,38 @@ def _weight_nodes(md, fmu: Path) -> int:
     return q
 
 
+_VARIABLES: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def _variables(md) -> tuple[dict, dict, list]:
+    """``md``'s variables by name, the element names of each vector family ``name[...]``, and the
+    sorted base names (for hints), cached per description: a controller has 2,400 weight
+    variables, and a formation of 64 agents expands 64 controllers' parameters."""
+    if md not in _VARIABLES:
+        variables = {v.name: v for v in md.modelVariables}
+        families: dict[str, list[str]] = {}
+        for name in variables:
+            if "[" in name:
+                families.setdefault(name.split("[", 1)[0], []).append(name)
+        _VARIABLES[md] = (variables, families, sorted({n.split("[")[0] for n in variables}))
+    return _VARIABLES[md]
+
+
 def expand_parameters(md, values: dict, where: str) -> dict:
     """Map TOML parameter values to FMU variable names, checking names, causality and types.
 
     A scalar given for a vector parameter is broadcast to all its elements; a nested
     array gives a matrix ``name[i,j]``.
     """
-    variables = {v.name: v for v in md.modelVariables}
+    variables, families, bases = _variables(md)
     out = {}
     for key, value in values.items():
         if key in variables:
             targets = {key: value}
         else:
-            elements = [n for n in variables if n.startswith(f"{key}[")]
+            elements = families.get(key, [])
             if not elements:
-                close = difflib.get_close_matches(key, sorted({n.split("[")[0] for n in variables}), n=3, cutoff=0.5)
+                close = difflib.get_close_matches(key, bases, n=3, cutoff=0.5)
                 hint = f"; did you mean {', '.join(close)}?" if close else ""
                 raise ScenarioError(f"{where}: {key!r} is not a parameter of {md.modelName}{hint}")
             targets = _expand_array(key, value, elements, where)

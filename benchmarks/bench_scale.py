@@ -9,7 +9,10 @@ lozenge for N = 4), each starting 1 m from the leader's start towards its slot (
 (``i -- i+1 mod N``). The time is the stepping loop only (``Outcome.wall_time``: the
 observers and the recorder included, instantiation, initialization and process start-up
 excluded); the median of ``--repeat`` runs. ``--json`` prints
-``{"runs": [{"agents": N, "workers": K, "steps": S, "wall_s": .., "us_per_agent_step": ..}, ...]}``.
+``{"runs": [{"agents": N, "workers": K, "steps": S, "wall_s": .., "us_per_agent_step": ..}, ...]}``
+with ``load_average`` and ``cores_available``: how many cores the largest K busy processes got
+at once, before and after the runs (:func:`cores_available`; 2.0 on two free cores; this VM
+gave 1.5-2.0 within minutes), since a speed-up can only be read against it.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ import os
 import statistics
 import sys
 import tempfile
+import time
 import tomllib
 from pathlib import Path
 
@@ -83,6 +87,29 @@ def measure(agents: int, workers: list[int], stop_time: float, repeat: int) -> l
     return runs
 
 
+def _busy_loop(n: int) -> float:
+    """Seconds of a pure-Python loop of ``n`` iterations (one core's speed, no memory traffic)."""
+    wall0 = time.perf_counter()
+    x = 0
+    for i in range(n):
+        x += i * i
+    return time.perf_counter() - wall0
+
+
+def cores_available(processes: int, n: int = 10_000_000) -> float:
+    """How many cores ``processes`` busy processes get at once: ``processes * t_alone / t_together``.
+
+    On a VM the second vCPU can be slower, or shared, at times; a parallel speed-up can only
+    be read against what the machine delivered while it was measured.
+    """
+    import multiprocessing
+
+    alone = _busy_loop(n)
+    with multiprocessing.get_context("spawn").Pool(processes) as pool:
+        together = pool.map(_busy_loop, [n] * processes)
+    return processes * alone / statistics.median(together)
+
+
 def _counts(text: str, flag: str) -> list[int]:
     try:
         values = [int(v) for v in text.split(",")]
@@ -107,6 +134,8 @@ def main(argv=None) -> int:
     agents, workers = _counts(args.agents, "--agents"), _counts(args.workers, "--workers")
     if not args.stop_time > 0 or args.repeat < 1:
         raise SystemExit("bench_scale: --stop-time must be > 0 and --repeat >= 1")
+    parallel = max(workers)
+    capacity = [cores_available(parallel)] if parallel > 1 else []
     runs = []
     for n in agents:
         # more workers than agents: simulation.workers refuses it
@@ -115,8 +144,13 @@ def main(argv=None) -> int:
             if not args.json:
                 print(f"N = {n:3d}  K = {r['workers']}  {r['steps']} steps  {r['wall_s']:8.3f} s  "
                       f"{r['us_per_agent_step']:7.1f} us per AUH-step", flush=True)
+    if capacity:
+        capacity.append(cores_available(parallel))
     if args.json:
-        print(json.dumps({"runs": runs, "load_average": list(os.getloadavg())}))
+        print(json.dumps({"runs": runs, "load_average": list(os.getloadavg()), "cores_available": capacity}))
+    elif capacity:
+        print(f"cores delivered to {parallel} busy processes (pure-Python loop, before and after): "
+              + " and ".join(f"{c:.2f}" for c in capacity))
     if args.figure is not None:
         draw(runs, args.figure)
     return 0

@@ -87,6 +87,47 @@ def test_weights_through_the_pointer_equal_fmi2GetReal_bit_for_bit(fmus, steps):
         slave.close()
 
 
+class _CountingLibrary:
+    """The FMU's library, counting its fmi2GetInteger calls."""
+
+    def __init__(self, dll):
+        self.dll, self.get_integer_calls = dll, 0
+
+    def __getattr__(self, name):
+        function = getattr(self.dll, name)
+        if name != "fmi2GetInteger":
+            return function
+
+        def counted(*args):
+            self.get_integer_calls += 1
+            return function(*args)
+
+        return counted
+
+
+@pytest.mark.fmu
+def test_the_revision_counter_and_the_pointer_are_one_fmi2GetInteger_a_step(fmus):
+    """pythonfmu's cost is per call: the exchange's gate (broadcasts) and the W_hat pointer a master
+    reads every step come with one fmi2GetInteger, and their values are those of separate calls."""
+    slave = controller(fmus, "one_integer_read")
+    try:
+        library = slave.fmu.dll = _CountingLibrary(slave.fmu.dll)
+        broadcasts, binary = slave.integer_reader("broadcasts"), BinaryBlock(slave, "W_hat", 6 * Q)
+        assert slave.integer_reader("broadcasts") is broadcasts  # shared by every reader of it
+        mode = slave.integer_reader("mode")
+        for k in range(5):
+            slave.block(W_SUM).set(k * H, neighbour_sum(k))
+            slave.do_step(k * H, H)
+            t = (k + 1) * H
+            seen = (broadcasts(t), binary.get(t).copy(), mode(t), broadcasts(t))
+            assert library.get_integer_calls == k + 1
+            assert seen[0] == seen[3] == slave.get("broadcasts", t) == k + 2  # one at t0, one a step
+            assert seen[2] == slave.get("mode", t) == 1
+            assert_array_equal(seen[1], slave.block(W_HAT).get(t))
+    finally:
+        slave.close()
+
+
 @pytest.mark.fmu
 @pytest.mark.parametrize("switch_back_at", [None, 10])
 def test_W_sum_through_the_pointer_gives_the_same_steps_as_the_real_ports(fmus, switch_back_at):

@@ -191,6 +191,10 @@ class Slave:
         self.version = 0  # bumped whenever the outputs may have changed
         self._blocks: dict[tuple[str, ...], RealBlock] = {}
         self._integers: dict[str, object] = {}  # integer_reader's readers
+        self._int_names: list[str] = []  # the watched Integers, read together (watch_integers)
+        self._int_index: dict[str, int] = {}
+        self._int_vr = self._int_values = None
+        self._int_seen = -1  # the version at the last read
         dll = self.fmu.dll
         self.get_real, self.set_real, self.do_step_raw = dll.fmi2GetReal, dll.fmi2SetReal, dll.fmi2DoStep
 
@@ -269,29 +273,43 @@ class Slave:
             self._call(f"fmi2Set{kind}({names})", lambda: setter([i[0] for i in items], [i[1] for i in items]), t)
 
     def integer_reader(self, name: str):
-        """A function returning the Integer ``name`` through a raw, preallocated fmi2GetInteger.
+        """A function ``read(t) -> int`` of the Integer ``name``, through :meth:`integers`.
 
         Like :meth:`RealBlock.get` it reads only if the instance stepped or had an input set
-        since its last read (the readers of one variable share that read)."""
-        if name in self._integers:
-            return self._integers[name]
-        from fmpy.fmi2 import fmi2Integer
+        since the last read; the readers of every watched Integer share that one read."""
+        if name not in self._integers:
+            (i,) = self.watch_integers([name])
+            self._integers[name] = lambda t: self.integers(t)[i]
+        return self._integers[name]
 
-        vr = (fmi2ValueReference * 1)(self.reference(name, "Integer"))
-        value = (fmi2Integer * 1)()
-        raw = self.fmu.dll.fmi2GetInteger
-        seen = [-1]  # the instance's version at the last read
+    def watch_integers(self, names) -> list[int]:
+        """Add Integer variables to the instance's shared Integer read; their indices in :meth:`integers`.
 
-        def read(t: float) -> int:
-            if seen[0] != self.version:
-                status = raw(self.component, vr, 1, value)
-                if status > 1:
-                    self.fail(f"fmi2GetInteger({name})", status, t)
-                seen[0] = self.version
-            return value[0]
+        A master reads a controller's revision counter and its pointer variables every step:
+        one ``fmi2GetInteger`` of all of them costs what one of each would (pythonfmu's cost
+        is per call), so every Integer a reader or a :class:`BinaryBlock` watches is read together.
+        """
+        new = [n for n in dict.fromkeys(names) if n not in self._int_index]
+        for n in new:
+            self.reference(n, "Integer")  # a clear error for a missing or non-Integer variable
+            self._int_index[n] = len(self._int_names)
+            self._int_names.append(n)
+        if new:
+            refs = [self.reference(n) for n in self._int_names]
+            self._int_vr = (fmi2ValueReference * len(refs))(*refs)
+            self._int_values = (fmi2Integer * len(refs))()
+            self._int_seen = -1
+        return [self._int_index[n] for n in names]
 
-        self._integers[name] = read
-        return read
+    def integers(self, t: float):
+        """The watched Integers (:meth:`watch_integers`), read with one ``fmi2GetInteger`` per version."""
+        if self._int_seen != self.version:
+            names = self._int_names
+            status = self.fmu.dll.fmi2GetInteger(self.component, self._int_vr, len(names), self._int_values)
+            if status > 1:
+                self.fail(f"fmi2GetInteger({', '.join(names[:3])}{', ...' if len(names) > 3 else ''})", status, t)
+            self._int_seen = self.version
+        return self._int_values
 
     def get(self, name: str, t: float):
         var = self.variables[name]
@@ -353,12 +371,15 @@ class BinaryBlock:
     def __init__(self, slave: Slave, name: str, count: int, values: np.ndarray | None = None, names=None):
         self.slave, self.name, self.count = slave, name, count
         self.names = list(names) if names is not None else [f"{name}[{i}]" for i in range(count)]  # for errors
-        refs = [slave.reference(f"{name}.{s}", "Integer") for s in self.SUFFIXES]
+        names = [f"{name}.{s}" for s in self.SUFFIXES]
+        refs = [slave.reference(n, "Integer") for n in names]
         self.causality = slave.variables[f"{name}.base.lo"].causality
         self.vr = (fmi2ValueReference * 3)(*refs)
         self.ints = (fmi2Integer * 3)()
         self.values = None
-        if self.causality == "input":  # the master's buffer: its own, or one it passes (e.g. a row of A @ W)
+        if self.causality == "output":  # read with the instance's other watched Integers
+            self._indices = slave.watch_integers(names)
+        else:  # the master's buffer: its own, or one it passes (e.g. a row of A @ W)
             self.values = np.zeros(count) if values is None else values
             if not (self.values.dtype == np.float64 and self.values.flags.c_contiguous and self.values.size == count):
                 raise ValueError(f"{slave.name}.{name}: the buffer must be {count} contiguous float64")
@@ -368,10 +389,8 @@ class BinaryBlock:
         """The FMU's buffer as a read-only float64 view of ``count`` values (outputs)."""
         slave = self.slave
         if self.version != slave.version:
-            status = slave.fmu.dll.fmi2GetInteger(slave.component, self.vr, 3, self.ints)
-            if status > 1:
-                slave.fail(f"fmi2GetInteger({self.name}.base.lo..size)", status, t)
-            lo, hi, size = self.ints
+            ints = slave.integers(t)
+            lo, hi, size = (ints[i] for i in self._indices)
             if (join_address(lo, hi), size) != self._key:
                 address = join_address(lo, hi)
                 if address == 0 or size != 8 * self.count:

@@ -152,6 +152,27 @@ def test_a_worker_that_dies_ends_the_run_with_an_error_naming_it(tmp_path):
     assert_no_workers_left(killed)
 
 
+def test_a_worker_dead_before_its_step_byte_ends_the_run_with_an_error_naming_it(tmp_path):
+    """The worker is gone when the master sends the next step (a closed pipe, not a lost answer):
+    still an error naming it, exit 1, and the table up to the last completed step."""
+    killed = []
+
+    def kill_and_wait(k, t):
+        if k == 5:
+            process = next(p for p in multiprocessing.active_children() if p.name == "cosim-worker-1")
+            os.kill(process.pid, 9)
+            process.join(10)
+            killed.append(process.pid)
+
+    result = run_scenario(ring(4, 2, stop_time=0.2), tmp_path / "dead", progress=kill_and_wait)
+    assert result.exit_code == 1 and not result.complete
+    assert "worker 1 (auh1_controller .. auh2_plant" in result.summary["error"]
+    assert "died with exit code -9 during step 5" in result.summary["error"]
+    assert result.outcome.steps == 5
+    assert result.table()["time"][-1] == pytest.approx(0.0)
+    assert_no_workers_left(killed)
+
+
 @pytest.mark.parametrize("stop_at", [7, 20])
 def test_stop_ends_cleanly_with_the_same_table_and_no_worker_left(tmp_path, stop_at):
     tables = {}

@@ -652,14 +652,29 @@ class ParallelExecution(ExecutionBase):
             self._deferred = None
             super()._observe(k, t)
 
+    def _settle_quietly(self) -> None:
+        """:meth:`_settle` before a failure is reported (an observer's own failure is not the one)."""
+        try:
+            self._settle()
+        except SimulationError:
+            pass
+
     def _step(self, k: int) -> None:
         """Macro step ``k`` over every process (see the module docstring)."""
         local, method, h = self.local, self.algorithm.method, self.algorithm.h
         t = self.algorithm.start + k * h
-        calculate_functions(self.functions, k, t)
-        for conn in self.conns:
-            conn.send_bytes(STEP)
-        self.pending.update(range(len(self.conns)))
+        try:
+            calculate_functions(self.functions, k, t)
+        except SimulationError:
+            self._settle_quietly()  # t_k was complete: observed, as one process would have
+            raise
+        for w, conn in enumerate(self.conns):
+            try:
+                conn.send_bytes(STEP)
+            except (OSError, ValueError):  # the worker is gone (its end of the pipe closed)
+                self._settle_quietly()
+                raise self._dead(w, f"step {k} (t = {t:.6g} s)") from None
+            self.pending.add(w)
         # the observers at t_k while the workers step: they publish t_{k+1} into the other slot,
         # and this process's own simulators step only after the observers
         self._settle()

@@ -173,6 +173,19 @@ def test_a_worker_dead_before_its_step_byte_ends_the_run_with_an_error_naming_it
     assert_no_workers_left(killed)
 
 
+def test_a_worker_dead_before_the_run_starts_is_an_outcome_not_an_exception():
+    form = prepare(ring(4, 2, stop_time=0.05))
+    with execution_of(form) as execution:
+        execution.initialize()
+        (process,) = execution.workers
+        os.kill(process.pid, 9)
+        process.join(10)
+        outcome = execution.run(5)
+    assert not outcome.completed and outcome.steps == 0
+    assert "worker 1 (auh1_controller .. auh2_plant" in outcome.error and "died with exit code -9" in outcome.error
+    assert_no_workers_left([process.pid])
+
+
 @pytest.mark.parametrize("stop_at", [7, 20])
 def test_stop_ends_cleanly_with_the_same_table_and_no_worker_left(tmp_path, stop_at):
     tables = {}

@@ -512,6 +512,7 @@ class ParallelExecution(ExecutionBase):
         self.memory = self.data = None
         self.failure: str | None = None
         self.initialized = False
+        self._deferred = None  # the observation (k, t) that the next step runs (see _step)
         # this process and the workers each on a core of their own: poll, do not sleep, between steps
         self.spin = SPIN_TIMEOUT if len(self.partition) + 1 <= (os.cpu_count() or 1) else 0.0
 
@@ -640,8 +641,8 @@ class ParallelExecution(ExecutionBase):
 
     # -- running ---------------------------------------------------------------
     def _start_run(self) -> None:
-        self.functions = self._attach()
         self._deferred = None
+        self.functions = self._attach()
 
     def _observe(self, k: int, t: float) -> None:
         self._deferred = (k, t)  # run inside the next step, while the workers step (see _step)

@@ -186,6 +186,27 @@ def test_a_worker_dead_before_the_run_starts_is_an_outcome_not_an_exception():
     assert_no_workers_left([process.pid])
 
 
+def test_a_failing_prefetched_input_fails_the_step_that_reads_it(monkeypatch):
+    """The master reads its own controllers' function inputs while the worker still steps (for
+    the next step's exchange); a failure there belongs to the next step, as in one process."""
+    from orchestrator.master import parallel
+    from orchestrator.master.slave import SimulationError
+
+    prefetch = parallel._Prefetched.prefetch
+
+    def failing(self, t):
+        if t >= 0.03 - 1e-12:
+            raise SimulationError(f"{self.source.slave.name}.W_hat is not finite at t = {t:.6g} s", "x", t)
+        prefetch(self, t)
+
+    monkeypatch.setattr(parallel._Prefetched, "prefetch", failing)
+    with execution_of(prepare(ring(4, 2, stop_time=0.1))) as execution:
+        execution.initialize()
+        outcome = execution.run(10)
+    assert not outcome.completed and outcome.steps == 3 and outcome.mid_step
+    assert outcome.error == "auh3_controller.W_hat is not finite at t = 0.03 s"
+
+
 @pytest.mark.parametrize("stop_at", [7, 20])
 def test_stop_ends_cleanly_with_the_same_table_and_no_worker_left(tmp_path, stop_at):
     tables = {}

@@ -21,7 +21,8 @@ worker (a formation's master steps a share of the agents itself, see
    *publishes* its outputs at ``t_{k+1}``;
 3. meanwhile the master runs the observers at ``t_k`` (deferred from the end of step
    ``k - 1``: its own simulators have not stepped yet, and the workers publish into the
-   other slot), then steps its own simulators the same way;
+   other slot), then steps its own simulators the same way and reads their function inputs
+   for step ``k + 1`` (:class:`_Prefetched`);
 4. each worker answers one byte (or, on failure, the error).
 
 Between the bytes of a step a process polls its pipe for up to :data:`SPIN_TIMEOUT` before it
@@ -228,6 +229,28 @@ class _SetInput:
             elif not self.attached:  # before, the FMU keeps its Real inputs' values
                 self.target.attach(t)
                 self.attached = True
+
+
+class _Prefetched:
+    """A function input from one of the master's own simulators, read as soon as that simulator
+    has stepped (while the workers still step); the next calculation takes what it read.
+
+    The second read at the calculation is cheap: a gated input sees its counter unchanged, an
+    ungated one copies the block the first read cached. Nothing steps in between, so the values
+    are those the calculation would have read.
+    """
+
+    def __init__(self, inner):
+        self.inner, self.source, self.port, self.revision = inner, inner.source, inner.port, inner.revision
+        self.changed = False
+
+    def prefetch(self, t: float) -> None:
+        self.changed = self.inner(t) or self.changed
+
+    def __call__(self, t: float) -> bool:
+        changed = self.inner(t) or self.changed
+        self.changed = False
+        return changed
 
 
 # -- one process's share of the system ---------------------------------------------
@@ -513,6 +536,8 @@ class ParallelExecution(ExecutionBase):
         self.failure: str | None = None
         self.initialized = False
         self._deferred = None  # the observation (k, t) that the next step runs (see _step)
+        self._prefetch: list = []  # (function, its _Prefetched inputs)
+        self._prefetch_failure: SimulationError | None = None
         # this process and the workers each on a core of their own: poll, do not sleep, between steps
         self.spin = SPIN_TIMEOUT if len(self.partition) + 1 <= (os.cpu_count() or 1) else 0.0
 
@@ -641,8 +666,12 @@ class ParallelExecution(ExecutionBase):
 
     # -- running ---------------------------------------------------------------
     def _start_run(self) -> None:
-        self._deferred = None
-        self.functions = self._attach()
+        self._deferred = self._prefetch_failure = None
+        self.functions, self._prefetch = [], []
+        for f, inputs, outputs, gated in self._attach():
+            own = [_Prefetched(i) if not isinstance(i.source, SharedBlock) else i for i in inputs]
+            self.functions.append((f, own, outputs, gated))
+            self._prefetch.append((f, [i for i in own if isinstance(i, _Prefetched)]))
 
     def _observe(self, k: int, t: float) -> None:
         self._deferred = (k, t)  # run inside the next step, while the workers step (see _step)
@@ -652,6 +681,17 @@ class ParallelExecution(ExecutionBase):
             k, t = self._deferred
             self._deferred = None
             super()._observe(k, t)
+
+    def _prefetch_inputs(self, k: int, t: float) -> None:
+        """The function inputs of step ``k`` at ``t`` (s) from this process's own simulators, read now,
+        while the workers step; a failure is kept for step ``k``."""
+        try:
+            for f, inputs in self._prefetch:
+                if k % f.period == 0:
+                    for i in inputs:
+                        i.prefetch(t)
+        except SimulationError as err:
+            self._prefetch_failure = err
 
     def _settle_quietly(self) -> None:
         """:meth:`_settle` before a failure is reported (an observer's own failure is not the one)."""
@@ -665,6 +705,9 @@ class ParallelExecution(ExecutionBase):
         local, method, h = self.local, self.algorithm.method, self.algorithm.h
         t = self.algorithm.start + k * h
         try:
+            if self._prefetch_failure is not None:  # raised here, where one process would meet it
+                failure, self._prefetch_failure = self._prefetch_failure, None
+                raise failure
             calculate_functions(self.functions, k, t)
         except SimulationError:
             self._settle_quietly()  # t_k was complete: observed, as one process would have
@@ -681,6 +724,7 @@ class ParallelExecution(ExecutionBase):
         self._settle()
         local.step(method, k, t, h)
         local.publish(k + 1, t + h)
+        self._prefetch_inputs(k + 1, t + h)
         self._finish_step(k)
         self.clock.k = k + 1
 

@@ -5,6 +5,7 @@ run bit for bit, tests/test_direct.py); the scenarios are the benchmark's ring f
 made from the paper's settings, with the weight exchange on.
 """
 
+import copy
 import json
 import multiprocessing
 import os
@@ -80,6 +81,25 @@ def test_results_equal_one_process_byte_for_byte(tmp_path, agents, workers, algo
     degrees = [sum(row) for row in ring(agents, 1).adjacency]
     assert min(degrees) >= 1  # every controller takes part in the weight exchange
     assert_no_workers_left()
+
+
+def test_a_lossy_network_with_triggering_equals_one_process_byte_for_byte(tmp_path):
+    """The NetworkExchange (seeded losses and delays) fed by event-triggered broadcasts: what the
+    master prefetches from its own controllers and what the worker publishes is what one process reads."""
+    runs = {}
+    for k in (1, 2):
+        scenario = ring(5, k)
+        raw = copy.deepcopy(scenario.raw)
+        raw["network"] = {"seed": 7, "loss": 0.3, "delay": 0.03}
+        raw["controller"]["parameters"].update(trigger_rel=0.01, min_interval=0.02)
+        runs[k] = run_scenario(parse_scenario(raw, ROOT / "scenarios" / "paper_lozenge.toml"), tmp_path / f"n{k}")
+        assert runs[k].complete, runs[k].outcome.error
+    for name in ("results.csv", "communication.csv"):
+        assert (tmp_path / "n1" / name).read_bytes() == (tmp_path / "n2" / name).read_bytes()
+    network = runs[1].summary["network"]
+    assert json.dumps(network) == json.dumps(runs[2].summary["network"])
+    assert 0 < network["totals"]["lost"] < network["totals"]["broadcasts"] * 2  # the channel did lose some
+    assert all(5 <= a["broadcasts"] < 35 for a in network["agents"].values())  # triggered: fewer than every step
 
 
 def test_workers_move_the_weights_through_the_pointer_ports(tmp_path):

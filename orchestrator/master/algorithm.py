@@ -178,8 +178,9 @@ def resolve_functions(structure: SystemStructure, block, integer, binary=None) -
     ``read(t)``; in one process they are the slaves' own, in
     :mod:`orchestrator.master.parallel` shared-memory views of other processes' slaves.
     ``binary(simulator, prefix, variables, values=None)`` gives the OSMP binary variable of a
-    connection that declares one (in one process only: a pointer is valid in its own process);
-    without it such connections use their Real variables.
+    connection that declares one, or None for a simulator of another process (a pointer is valid
+    only in its own process); without it, or where it answers None, such connections use
+    ``block``.
     """
     functions = []
     for f in structure.functions:

@@ -94,6 +94,9 @@ def plan_campaign(sweep_path: str | Path) -> Plan:
         overrides = case.overrides | ({"network.seed": case.seed} if seeded else {})
         try:
             scenario = with_overrides(base, overrides)
+            if scenario.workers > 1:  # Dask's worker processes are daemons: they cannot start processes
+                raise ScenarioError(f"simulation.workers: {scenario.workers}, but a campaign runs each case in one "
+                                    "process (the cases run in parallel on the Dask workers); set it to 1 or leave it out")
             key = (scenario.controller_nodes, tuple(sorted((r, str(p)) for r, p in scenario.fmus.items())))
             if key not in prepared:  # FMUs resolved and read once per distinct set
                 prepared[key] = prepare(scenario)

@@ -287,7 +287,7 @@ def exchange_function(scenario: Scenario, dimension: int):
 
 def pointer_prefix(md, prefix: str) -> str | None:
     """``prefix`` if the FMU has the OSMP binary variable ``prefix`` (``<prefix>.base.lo``, ...), else None."""
-    return prefix if any(v.name == f"{prefix}.base.lo" for v in md.modelVariables) else None
+    return prefix if f"{prefix}.base.lo" in _variables(md)[0] else None
 
 
 def _add_exchange(structure: SystemStructure, agents, scenario: Scenario, nodes: int, md):

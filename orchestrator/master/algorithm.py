@@ -93,6 +93,14 @@ def binary_block(slave: Slave, prefix: str, variables, values: np.ndarray | None
     return BinaryBlock(slave, prefix, len(variables), values, variables)
 
 
+def block_of(slave: Slave, variables, binary: str | None = None, values: np.ndarray | None = None):
+    """The slave's (shared) :class:`RealBlock` of these Real variables, or, with ``binary``, the
+    OSMP binary variable standing for them (``values``: an input's buffer, see :class:`BinaryBlock`)."""
+    if binary is None:
+        return slave.block(list(variables))
+    return binary_block(slave, binary, list(variables), values)
+
+
 class FixedStepAlgorithm:
     """Jacobi or Gauss-Seidel stepping with a fixed macro step (see the module docstring).
 

@@ -22,7 +22,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from .algorithm import FixedStepAlgorithm, binary_block
+from .algorithm import FixedStepAlgorithm, block_of
 from .slave import SimulationError, Slave, unpack
 from .structure import SystemStructure
 
@@ -134,10 +134,7 @@ class ExecutionBase:
             if getattr(err, "after_step", False):
                 done, stepping = done + 1, False
             if not stepping:
-                try:
-                    self._settle()
-                except SimulationError:  # the first failure is the one to report
-                    pass
+                self._settle_quietly()
             self._end_run(not stepping)
             t_done = algorithm.time(done)
             interrupted = isinstance(err, KeyboardInterrupt)
@@ -155,6 +152,13 @@ class ExecutionBase:
 
     def _settle(self) -> None:
         """Run any deferred observation (before the run ends at a completed step)."""
+
+    def _settle_quietly(self) -> None:
+        """:meth:`_settle` before a failure is reported (an observer's own failure is not the one)."""
+        try:
+            self._settle()
+        except SimulationError:
+            pass
 
     def _step(self, k: int) -> None:
         raise NotImplementedError
@@ -236,9 +240,7 @@ class Execution(ExecutionBase):
         caller reads it, in steps (a hint for :mod:`orchestrator.master.parallel`; unused here).
         ``binary``: the OSMP binary output standing for these variables, read through it instead
         (a view of the FMU's buffer: copy what you keep)."""
-        if binary is not None:
-            return binary_block(self.slaves[simulator], binary, list(variables))
-        return self.slaves[simulator].block(list(variables))
+        return block_of(self.slaves[simulator], variables, binary)
 
     def value(self, simulator: str, variable: str):
         """One variable of any type (a plain FMI get, for occasional reads)."""

@@ -66,8 +66,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .algorithm import (FixedStepAlgorithm, binary_block, calculate_functions, propagate, resolve_connections,
-                        resolve_functions, step_simulators)
+from .algorithm import (FixedStepAlgorithm, binary_block, block_of, calculate_functions, propagate,
+                        resolve_connections, resolve_functions, step_simulators)
 from .execution import SINGLE_THREADED_BLAS, ExecutionBase, read_descriptions, resolve_descriptions
 from .slave import BinaryBlock, SimulationError, Slave, exit_skipping_library_teardown, unpack
 from .structure import StructureError, SystemStructure
@@ -235,21 +235,21 @@ class _Prefetched:
     """A function input from one of the master's own simulators, read as soon as that simulator
     has stepped (while the workers still step); the next calculation takes what it read.
 
-    The second read at the calculation is cheap: a gated input sees its counter unchanged, an
-    ungated one copies the block the first read cached. Nothing steps in between, so the values
-    are those the calculation would have read.
+    Nothing of this process steps in between, so the port holds what the calculation would have
+    read; without a prefetch (the first step) the calculation reads it itself.
     """
 
     def __init__(self, inner):
         self.inner, self.source, self.port, self.revision = inner, inner.source, inner.port, inner.revision
-        self.changed = False
+        self.read = None  # what the prefetch answered (the port changed), until the calculation takes it
 
     def prefetch(self, t: float) -> None:
-        self.changed = self.inner(t) or self.changed
+        self.read = self.inner(t)
 
     def __call__(self, t: float) -> bool:
-        changed = self.inner(t) or self.changed
-        self.changed = False
+        if self.read is None:
+            return self.inner(t)
+        changed, self.read = self.read, None
         return changed
 
 
@@ -276,9 +276,7 @@ class _Partition:
 
     def block(self, simulator: str, variables, binary: str | None = None):
         """An own simulator's Real block, or (``binary``) the OSMP binary output standing for it."""
-        if binary is not None:
-            return binary_block(self.slaves[simulator], binary, list(variables))
-        return self.slaves[simulator].block(list(variables))
+        return block_of(self.slaves[simulator], variables, binary)
 
     def enter_initialization(self, t0: float, wanted: list[tuple[str, tuple]]) -> dict:
         """Instantiate, set the initial values, enter Initialization Mode; the values of ``wanted``
@@ -325,9 +323,7 @@ class _Partition:
                 continue
             slave = self.slaves[e.simulator]
             if e.kind == "input":
-                target = (binary_block(slave, e.binary, list(e.names), e.views(data)[0]) if e.binary
-                          else slave.block(list(e.names)))
-                self.inputs.append(_SetInput(e, data, target))
+                self.inputs.append(_SetInput(e, data, block_of(slave, e.names, e.binary, e.views(data)[0])))
             elif e.kind == "Integer":
                 (name,) = e.names  # an Integer entry holds one variable (a revision counter)
                 self.publishers.append(_Publisher(e, _IntegerSource(slave.integer_reader(name)), data))
@@ -692,13 +688,6 @@ class ParallelExecution(ExecutionBase):
                         i.prefetch(t)
         except SimulationError as err:
             self._prefetch_failure = err
-
-    def _settle_quietly(self) -> None:
-        """:meth:`_settle` before a failure is reported (an observer's own failure is not the one)."""
-        try:
-            self._settle()
-        except SimulationError:
-            pass
 
     def _step(self, k: int) -> None:
         """Macro step ``k`` over every process (see the module docstring)."""

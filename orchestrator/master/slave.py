@@ -191,8 +191,7 @@ class Slave:
         self.version = 0  # bumped whenever the outputs may have changed
         self._blocks: dict[tuple[str, ...], RealBlock] = {}
         self._integers: dict[str, object] = {}  # integer_reader's readers
-        self._int_names: list[str] = []  # the watched Integers, read together (watch_integers)
-        self._int_index: dict[str, int] = {}
+        self._int_index: dict[str, int] = {}  # the watched Integers, read together (watch_integers)
         self._int_vr = self._int_values = None
         self._int_seen = -1  # the version at the last read
         dll = self.fmu.dll
@@ -292,10 +291,9 @@ class Slave:
         new = [n for n in dict.fromkeys(names) if n not in self._int_index]
         for n in new:
             self.reference(n, "Integer")  # a clear error for a missing or non-Integer variable
-            self._int_index[n] = len(self._int_names)
-            self._int_names.append(n)
+            self._int_index[n] = len(self._int_index)
         if new:
-            refs = [self.reference(n) for n in self._int_names]
+            refs = [self.reference(n) for n in self._int_index]
             self._int_vr = (fmi2ValueReference * len(refs))(*refs)
             self._int_values = (fmi2Integer * len(refs))()
             self._int_seen = -1
@@ -304,9 +302,9 @@ class Slave:
     def integers(self, t: float):
         """The watched Integers (:meth:`watch_integers`), read with one ``fmi2GetInteger`` per version."""
         if self._int_seen != self.version:
-            names = self._int_names
-            status = self.fmu.dll.fmi2GetInteger(self.component, self._int_vr, len(names), self._int_values)
+            status = self.fmu.dll.fmi2GetInteger(self.component, self._int_vr, len(self._int_vr), self._int_values)
             if status > 1:
+                names = list(self._int_index)
                 self.fail(f"fmi2GetInteger({', '.join(names[:3])}{', ...' if len(names) > 3 else ''})", status, t)
             self._int_seen = self.version
         return self._int_values
@@ -371,15 +369,14 @@ class BinaryBlock:
     def __init__(self, slave: Slave, name: str, count: int, values: np.ndarray | None = None, names=None):
         self.slave, self.name, self.count = slave, name, count
         self.names = list(names) if names is not None else [f"{name}[{i}]" for i in range(count)]  # for errors
-        names = [f"{name}.{s}" for s in self.SUFFIXES]
-        refs = [slave.reference(n, "Integer") for n in names]
-        self.causality = slave.variables[f"{name}.base.lo"].causality
-        self.vr = (fmi2ValueReference * 3)(*refs)
-        self.ints = (fmi2Integer * 3)()
+        pointer = [f"{name}.{s}" for s in self.SUFFIXES]
+        refs = [slave.reference(n, "Integer") for n in pointer]
+        self.causality = slave.variables[pointer[0]].causality
         self.values = None
         if self.causality == "output":  # read with the instance's other watched Integers
-            self._indices = slave.watch_integers(names)
+            self._indices = slave.watch_integers(pointer)
         else:  # the master's buffer: its own, or one it passes (e.g. a row of A @ W)
+            self.vr, self.ints = (fmi2ValueReference * 3)(*refs), (fmi2Integer * 3)()
             self.values = np.zeros(count) if values is None else values
             if not (self.values.dtype == np.float64 and self.values.flags.c_contiguous and self.values.size == count):
                 raise ValueError(f"{slave.name}.{name}: the buffer must be {count} contiguous float64")

@@ -1,6 +1,6 @@
 """Campaign speed-up: 8 cases of ``two_auh`` on a 2-worker LocalCluster vs 8 sequential runs.
 
-    python benchmarks/bench_campaign.py [--repeat 3] [--cases 8] [--workers 2] [--stop-time 30] [--json FILE]
+    python benchmarks/bench_campaign.py [--repeat 3] [--cases 8] [--workers 2] [--stop-time 30] [--commands] [--json FILE]
 
 The 8 cases differ in the adaptation gain ``Gamma`` (so no result is reused). Both sides
 run the same cases with :func:`orchestrator.runner.run_scenario`:
@@ -8,9 +8,14 @@ run the same cases with :func:`orchestrator.runner.run_scenario`:
 * ``sequential``: one after the other in this process (FMUs built and extracted once,
   before timing);
 * ``campaign``: :func:`orchestrator.campaigns.campaign.run_campaign` (the ``auh-formation sweep``
-  code path, plots off), its wall time with the cluster's start and stop included
+  code path, plots off) in a fresh process, its wall time with the cluster's start and stop included
   (``total``) and without the start (``cases``: from the cluster being up to the return,
   its stop included).
+
+* ``commands`` (with ``--commands``): what a user types, each side a command in its own
+  process (interpreter start, imports and FMU loading included): 8 ``auh-formation run
+  CASE.toml --no-plots`` one after the other (how a study ran before campaigns: one command
+  per run) against one ``auh-formation sweep SWEEP.toml --no-plots --workers 2``;
 
 * ``pool`` (the machine's ceiling, no Dask): the same runs on a
   ``concurrent.futures.ProcessPoolExecutor`` of ``--workers`` spawned processes, its start and
@@ -30,6 +35,7 @@ import argparse
 import json
 import os
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -86,27 +92,74 @@ def pool(cases: int, workers: int, stop_time: float, work: Path) -> float:
 
 
 def campaign(cases: int, workers: int, stop_time: float, work: Path) -> tuple[float, float]:
+    """``(total, cases)`` of :func:`run_campaign` in a fresh process (this one has imported
+    ``distributed`` and started the fork server by the second repeat, which a user's
+    ``auh-formation sweep`` has not): timed there from the call, our package imported, as
+    the sequential side is."""
     sweep = work / "bench.toml"
     sweep.write_text(sweep_text(cases, stop_time))
+    child = subprocess.run([sys.executable, __file__, "--one-campaign", str(sweep), str(work / "campaign"), str(workers)],
+                           capture_output=True, text=True)
+    assert child.returncode == 0, child.stderr[-2000:]
+    total, inner = json.loads(child.stdout.strip().splitlines()[-1])
+    return total, inner
+
+
+def one_campaign(sweep: Path, out: Path, workers: int) -> None:
+    """The child of :func:`campaign`: prints ``[total, cases]`` as JSON."""
     marks = []
     wall0 = time.perf_counter()
-    result = run_campaign(sweep, work / "campaign", workers=workers, plots=False,
+    result = run_campaign(sweep, out, workers=workers, plots=False,
                           log=lambda text: marks.append((time.perf_counter(), text)))
     total = time.perf_counter() - wall0
     assert all(r["status"] == "ok" for r in result.rows), [r["error"] for r in result.rows]
     first = next(t for t, text in marks if text.startswith("dashboard:"))  # just before the first submission
-    return total, total - (first - wall0)
+    print(json.dumps([total, total - (first - wall0)]))
+
+
+def case_text(gamma: float, stop_time: float) -> str:
+    """``two_auh.toml`` with ``Gamma`` and the stop time set: one case as a scenario file of its own."""
+    text = TWO_AUH.read_text()
+    for old, new in (("stop_time = 30.0\n", f"stop_time = {stop_time!r}\n"),
+                     ("[controller.parameters]\n", f"[controller.parameters]\nGamma = {gamma!r}\n")):
+        assert text.count(old) == 1, old
+        text = text.replace(old, new)
+    return text
+
+
+def _command(*args: str) -> float:
+    wall0 = time.perf_counter()
+    done = subprocess.run([str(Path(sys.executable).with_name("auh-formation")), *args], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-2000:]
+    return time.perf_counter() - wall0
+
+
+def commands(cases: int, workers: int, stop_time: float, work: Path) -> tuple[float, float]:
+    """``(runs, sweep)``: wall time of ``cases`` sequential ``auh-formation run`` commands and of one
+    ``auh-formation sweep`` of the same cases, each a process of its own."""
+    runs = 0.0
+    for i, gamma in enumerate(gammas(cases)):
+        case = work / f"case{i}.toml"
+        case.write_text(case_text(gamma, stop_time))
+        runs += _command("run", str(case), "--out", str(work / f"cmd{i}"), "--no-plots", "--overwrite")
+    sweep = work / "cmd_sweep.toml"
+    sweep.write_text(sweep_text(cases, stop_time))
+    return runs, _command("sweep", str(sweep), "--out", str(work / "cmd_campaign"), "--no-plots", "--workers", str(workers))
 
 
 def main() -> None:
+    if sys.argv[1:2] == ["--one-campaign"]:
+        return one_campaign(Path(sys.argv[2]), Path(sys.argv[3]), int(sys.argv[4]))
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--cases", type=int, default=8)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--stop-time", type=float, default=30.0)
+    parser.add_argument("--commands", action="store_true",
+                        help="also time both sides as commands: N 'auh-formation run' against one 'auh-formation sweep'")
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args()
-    seq, total, inner, plain = [], [], [], []
+    seq, total, inner, plain, cmd_runs, cmd_sweep = [], [], [], [], [], []
     with tempfile.TemporaryDirectory(prefix="bench_campaign_") as tmp:
         run_scenario(with_overrides(load_scenario(TWO_AUH), {"simulation.stop_time": 0.5}), out_dir=Path(tmp) / "warm")
         for r in range(args.repeat):
@@ -116,8 +169,14 @@ def main() -> None:
             total.append(t)
             inner.append(c)
             plain.append(pool(args.cases, args.workers, args.stop_time, work))
+            if args.commands:
+                runs, sweep = commands(args.cases, args.workers, args.stop_time, work)
+                cmd_runs.append(runs)
+                cmd_sweep.append(sweep)
             print(f"repeat {r + 1}: sequential {seq[-1]:.1f} s, campaign {t:.1f} s (cases {c:.1f} s), "
-                  f"plain pool {plain[-1]:.1f} s, load average {os.getloadavg()[0]:.1f}", flush=True)
+                  f"plain pool {plain[-1]:.1f} s" + (f", {args.cases} run commands {cmd_runs[-1]:.1f} s, one sweep "
+                                                     f"command {cmd_sweep[-1]:.1f} s" if args.commands else "")
+                  + f", load average {os.getloadavg()[0]:.1f}", flush=True)
     m = {"sequential": statistics.median(seq), "campaign_total": statistics.median(total),
          "campaign_cases": statistics.median(inner), "pool": statistics.median(plain)}
     # paired ratios (each repeat's two sides ran minutes apart): robust to a load that drifts between repeats
@@ -134,6 +193,13 @@ def main() -> None:
           f"({m['speedup_cases']:.2f}x without start and stop); median of the per-repeat ratios "
           f"{m['speedup_paired']:.2f}x ({m['speedup_paired_cases']:.2f}x); a plain process pool, no Dask (the machine's "
           f"ceiling): {m['pool']:.1f} s, {m['speedup_pool']:.2f}x (per-repeat {m['speedup_paired_pool']:.2f}x)")
+    if args.commands:
+        m |= {"run_commands": statistics.median(cmd_runs), "sweep_command": statistics.median(cmd_sweep),
+              "speedup_commands": statistics.median(cmd_runs) / statistics.median(cmd_sweep),
+              "speedup_paired_commands": statistics.median(a / b for a, b in zip(cmd_runs, cmd_sweep))}
+        print(f"as commands: {args.cases} 'auh-formation run' one after the other {m['run_commands']:.1f} s, one "
+              f"'auh-formation sweep' {m['sweep_command']:.1f} s: speed-up {m['speedup_commands']:.2f}x "
+              f"(per-repeat {m['speedup_paired_commands']:.2f}x)")
     if args.json:
         args.json.write_text(json.dumps(m, indent=2))
 

@@ -473,6 +473,30 @@ def test_the_local_cluster_s_workers_run_at_the_campaign_s_pace():
     assert _pace() == before != campaign.LOCAL_CLUSTER_PACE
 
 
+def _worker_process() -> dict:
+    from threadpoolctl import threadpool_info
+
+    parent = Path(f"/proc/{os.getppid()}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+    return {"parent": parent, "blas_threads": sorted({i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"}),
+            "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS")}
+
+
+@pytest.mark.skipif(not Path("/proc/self/cmdline").exists(), reason="reads the parent's command line from /proc")
+def test_the_local_cluster_s_workers_fork_from_a_warm_fork_server():
+    """D55: the workers are children of multiprocessing's fork server (not spawned interpreters),
+    whose numpy was imported with Dask's pre-spawn environment: BLAS on one thread, as a spawned
+    worker has it; and this process's environment is left as it was."""
+    before = os.environ.get("OPENBLAS_NUM_THREADS")
+    campaign.start_fork_server()
+    assert os.environ.get("OPENBLAS_NUM_THREADS") == before
+    with campaign.engine(2, None, lambda text: None) as client:
+        workers = list(client.run(_worker_process).values())
+    assert len(workers) == 2
+    for worker in workers:
+        assert "from multiprocessing.forkserver import main" in worker["parent"], worker
+        assert worker["blas_threads"] in ([], [1]) and worker["OPENBLAS_NUM_THREADS"] == "1", worker
+
+
 # -- the build lock ----------------------------------------------------------------
 BUILD = "from orchestrator.tooling.build import build_all; import sys; build_all(sys.argv[1], names=['leader'])"
 

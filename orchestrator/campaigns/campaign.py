@@ -360,17 +360,62 @@ LOCAL_CLUSTER_PACE = {
 }
 
 
+#: What the LocalCluster's fork server imports once, before it forks the workers (D55).
+FORKSERVER_PRELOAD = ("distributed", "numpy", "fmpy", "orchestrator.runner", "orchestrator.campaigns.campaign")
+
+
+def start_fork_server() -> None:
+    """Start the fork server of the LocalCluster's workers now, in the background (D55).
+
+    Dask's nannies spawn each worker as a fresh interpreter that imports ``distributed`` again
+    (0.5-0.7 s each), after this process has imported it and started the scheduler and its
+    dashboard (another 1.2 s). With ``multiprocessing-method = forkserver`` the workers fork
+    from one single-threaded server that imports :data:`FORKSERVER_PRELOAD` on another core
+    while this process is still busy. The server starts with the environment Dask's nanny
+    sets before a spawn (``distributed.nanny.pre-spawn-environ``: BLAS on one thread,
+    ``MALLOC_TRIM_THRESHOLD_``), which must hold when numpy is imported; it lives as long as
+    this process and serves every LocalCluster it starts.
+    """
+    import importlib.util
+    import multiprocessing
+    import multiprocessing.forkserver
+
+    import dask
+    import yaml
+
+    # distributed's own defaults file, read without importing distributed (that is what overlaps)
+    package = importlib.util.find_spec("distributed").submodule_search_locations[0]
+    defaults = yaml.safe_load(Path(package, "distributed.yaml").read_text())["distributed"]["nanny"]["pre-spawn-environ"]
+    configured = dask.config.get("distributed.nanny.pre-spawn-environ", default={})
+    env = {k: os.environ.get(k, str(v)) for k, v in (defaults | configured).items() if v is not None}
+    env.setdefault("PYTHONHASHSEED", "6640")  # the seed Dask's nanny gives a spawned worker
+    multiprocessing.get_context("forkserver").set_forkserver_preload(list(FORKSERVER_PRELOAD))
+    saved = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    try:
+        multiprocessing.forkserver.ensure_running()
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 @contextlib.contextmanager
 def engine(workers: int | None, scheduler: str | None, log):
     """A ``distributed.Client``: of a LocalCluster of ``workers`` one-thread processes started
     (and stopped) here, or of the existing cluster at ``scheduler``."""
+    if scheduler is None:
+        start_fork_server()  # first: it imports on another core while this process starts the scheduler
     import dask
     from distributed import Client, LocalCluster
 
     cluster = None
+    local = {**LOCAL_CLUSTER_PACE, "distributed.worker.multiprocessing-method": "forkserver"}
     with dask.config.set({"distributed.scheduler.allowed-failures": 0,  # we retry a dead worker's case once (D34)
                           "distributed.scheduler.worker-saturation": 1.0,  # one case per worker at a time
-                          **(LOCAL_CLUSTER_PACE if scheduler is None else {})}):
+                          **(local if scheduler is None else {})}):
         try:
             if scheduler is None:
                 with warnings.catch_warnings():  # "port 8787 in use": the address we print says where it went

@@ -497,6 +497,24 @@ def test_the_local_cluster_s_workers_fork_from_a_warm_fork_server():
         assert worker["blas_threads"] in ([], [1]) and worker["OPENBLAS_NUM_THREADS"] == "1", worker
 
 
+@pytest.mark.skipif(not Path("/proc/self/cmdline").exists(), reason="reads the parent's command line from /proc")
+def test_without_a_fork_server_the_workers_are_spawned(monkeypatch):
+    """D55's fallback: if the fork server cannot start, the campaign says so and spawns its
+    workers (Dask's default) instead of failing."""
+    import multiprocessing.forkserver
+
+    def refuse():
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(multiprocessing.forkserver, "ensure_running", refuse)
+    said = []
+    with campaign.engine(1, None, said.append) as client:
+        workers = list(client.run(_worker_process).values())
+    assert any("no fork server" in text and "No space left" in text and "spawning" in text for text in said), said
+    assert len(workers) == 1 and "from multiprocessing.forkserver import main" not in workers[0]["parent"], workers
+    assert workers[0]["blas_threads"] in ([], [1]), workers
+
+
 # -- the build lock ----------------------------------------------------------------
 BUILD = "from orchestrator.tooling.build import build_all; import sys; build_all(sys.argv[1], names=['leader'])"
 

@@ -406,13 +406,18 @@ def start_fork_server() -> None:
 def engine(workers: int | None, scheduler: str | None, log):
     """A ``distributed.Client``: of a LocalCluster of ``workers`` one-thread processes started
     (and stopped) here, or of the existing cluster at ``scheduler``."""
+    method = "spawn"
     if scheduler is None:
-        start_fork_server()  # first: it imports on another core while this process starts the scheduler
+        try:  # first: it imports on another core while this process starts the scheduler
+            start_fork_server()
+            method = "forkserver"
+        except OSError as err:  # e.g. no room for its Unix socket: Dask's default still works
+            log(f"auh-formation: warning: no fork server for the workers ({err}); spawning them instead")
     import dask
     from distributed import Client, LocalCluster
 
     cluster = None
-    local = {**LOCAL_CLUSTER_PACE, "distributed.worker.multiprocessing-method": "forkserver"}
+    local = {**LOCAL_CLUSTER_PACE, "distributed.worker.multiprocessing-method": method}
     with dask.config.set({"distributed.scheduler.allowed-failures": 0,  # we retry a dead worker's case once (D34)
                           "distributed.scheduler.worker-saturation": 1.0,  # one case per worker at a time
                           **(local if scheduler is None else {})}):

@@ -414,6 +414,38 @@ def test_interrupt_then_resume(local_campaign, tmp_path):
     assert deterministic(out / "campaign.csv") == deterministic(local_out / "campaign.csv")
 
 
+@pytest.mark.scenario
+def test_ctrl_c_in_a_terminal_prints_no_worker_tracebacks(tmp_path):
+    """A terminal's Ctrl-C reaches the whole process group: the command ends as for its own
+    interrupt (exit 1, the table written), and the LocalCluster's workers, which ignore it
+    (orchestrator.campaigns.worker_setup), print no KeyboardInterrupt tracebacks."""
+    path = write(tmp_path, f'base = "{ROOT / "scenarios" / "two_auh.toml"}"\n[overrides]\n"simulation.stop_time" = 30.0\n'
+                           '[[axes]]\npath = "controller.parameters.Gamma"\nvalues = [0.001, 0.002, 0.004, 0.008]\n')
+    out = tmp_path / "out"
+    proc = subprocess.Popen([str(BIN / "auh-formation"), "sweep", str(path), "--out", str(out), "--workers", "2",
+                             "--no-plots"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 600
+        while not list(out.glob("cases/*/summary.json")) and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.02)
+        os.killpg(proc.pid, signal.SIGINT)  # as a terminal does
+        _, stderr = proc.communicate(timeout=600)
+    finally:
+        proc.kill()
+    assert proc.returncode == 1 and "interrupted; finished cases kept" in stderr, stderr
+    assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr, stderr
+    assert {r["status"] for r in read_csv(out / "campaign.csv")} >= {"ok", "interrupted"}
+
+
+def _sigint_handler():
+    return signal.getsignal(signal.SIGINT) == signal.SIG_IGN
+
+
+def test_the_local_cluster_s_workers_leave_ctrl_c_to_the_command():
+    with campaign.engine(2, None, lambda text: None) as client:
+        assert list(client.run(_sigint_handler).values()) == [True, True]
+
+
 def die_on_first_case(job: dict) -> dict:
     """A task that kills its worker process for the case with the largest initial x."""
     if job["raw"]["agents"][1]["eta0"][0] == 26.0:

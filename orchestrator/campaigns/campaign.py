@@ -417,7 +417,8 @@ def engine(workers: int | None, scheduler: str | None, log):
     from distributed import Client, LocalCluster
 
     cluster = None
-    local = {**LOCAL_CLUSTER_PACE, "distributed.worker.multiprocessing-method": method}
+    local = {**LOCAL_CLUSTER_PACE, "distributed.worker.multiprocessing-method": method,
+             "distributed.worker.preload": ["orchestrator.campaigns.worker_setup"]}  # Ctrl-C is the command's
     with dask.config.set({"distributed.scheduler.allowed-failures": 0,  # we retry a dead worker's case once (D34)
                           "distributed.scheduler.worker-saturation": 1.0,  # one case per worker at a time
                           **(local if scheduler is None else {})}):

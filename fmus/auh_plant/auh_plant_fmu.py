@@ -86,15 +86,14 @@ class AuhPlant(PortSlave):
         self._publish()
 
     def do_step(self, current_time, step_size):
-        for name, value in (("tau", self.tau), ("tau_ext", self.tau_ext)):
-            if math.isfinite(value.sum()):  # one cheap test; find the culprit only if it fails
-                continue
-            bad = np.flatnonzero(~np.isfinite(value))
-            if bad.size:  # (a sum of finite values can overflow too)
-                self.log(f"{self.instance_name}: input {name}[{bad[0] + 1}] = {value[bad[0]]} is not finite at "
-                         f"t = {current_time:.6g} s; the step was not taken", Fmi2Status.error)
-                return False
-        load = self.tau + self.tau_ext
+        load = (self.tau + self.tau_ext).tolist()
+        if not math.isfinite(sum(load)):  # one cheap test of both inputs (6 floats); the culprit only if it fails
+            for name, value in (("tau", self.tau), ("tau_ext", self.tau_ext)):
+                bad = np.flatnonzero(~np.isfinite(value))
+                if bad.size:  # (a sum of finite values can overflow too)
+                    self.log(f"{self.instance_name}: input {name}[{bad[0] + 1}] = {value[bad[0]]} is not finite at "
+                             f"t = {current_time:.6g} s; the step was not taken", Fmi2Status.error)
+                    return False
         try:
             self.x = self.model.step(current_time, self.x, load, step_size, self.substeps)
         except Exception as err:  # PitchSingularityError, FloatingPointError; never let one reach C++

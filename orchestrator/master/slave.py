@@ -120,7 +120,9 @@ class SimulationError(RuntimeError):
 
 def check_finite(instance: str, names, values: np.ndarray, t: float) -> None:
     """Raise :class:`SimulationError` naming the first non-finite of ``values`` (``names``: one name each)."""
-    if not math.isfinite(values.sum()):  # one cheap test; find the culprit only if it fails
+    # one cheap test; find the culprit only if it fails. A Python sum of a short list costs a third of
+    # numpy's .sum() (whose per-call cost dominates below some 50 values): this runs for every block read
+    if not math.isfinite(sum(values.tolist()) if values.size <= 64 else values.sum()):
         bad = np.flatnonzero(~np.isfinite(values))
         if bad.size:  # (a sum of finite values can overflow too)
             raise SimulationError(f"{instance}.{names[bad[0]]} is not finite ({values[bad[0]]}) at t = {t:.6g} s", instance, t)

@@ -121,8 +121,9 @@ class PlantModel:
         Jm = J(eta, self.theta_limit)
         return J_dot(eta, nu, self.theta_limit) @ nu - Jm @ (self.M_inv @ self.internal_forces(eta, nu))
 
-    def step(self, t: float, x: np.ndarray, tau: np.ndarray, h: float, substeps: int = 1) -> np.ndarray:
-        """Advance ``x`` from ``t`` to ``t + h`` by ``substeps`` classical RK4 steps, ``tau`` held.
+    def step(self, t: float, x: np.ndarray, tau, h: float, substeps: int = 1) -> np.ndarray:
+        """Advance ``x`` from ``t`` to ``t + h`` by ``substeps`` classical RK4 steps, ``tau`` held
+        (6 floats: an array or a sequence).
 
         Raises :class:`~auh_formation.kinematics.PitchSingularityError` if any stage
         reaches the pitch limit and :class:`FloatingPointError` if the state stops being

@@ -428,6 +428,7 @@ def test_ctrl_c_in_a_terminal_prints_no_worker_tracebacks(tmp_path):
         deadline = time.monotonic() + 600
         while not list(out.glob("cases/*/summary.json")) and time.monotonic() < deadline and proc.poll() is None:
             time.sleep(0.02)
+        assert proc.poll() is None, proc.communicate()[1]  # still running: the interrupt comes mid-campaign
         os.killpg(proc.pid, signal.SIGINT)  # as a terminal does
         _, stderr = proc.communicate(timeout=600)
     finally:
@@ -505,28 +506,80 @@ def test_the_local_cluster_s_workers_run_at_the_campaign_s_pace():
     assert _pace() == before != campaign.LOCAL_CLUSTER_PACE
 
 
+PRE_SPAWN = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "MALLOC_TRIM_THRESHOLD_")
+
+
+def _environ(pid: int) -> dict:
+    raw = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
+    return dict(item.decode().split("=", 1) for item in raw if b"=" in item)
+
+
 def _worker_process() -> dict:
     from threadpoolctl import threadpool_info
 
+    from orchestrator.campaigns.worker_setup import SAFE_PATH_ADDED
+
     parent = Path(f"/proc/{os.getppid()}/cmdline").read_bytes().replace(b"\0", b" ").decode()
-    return {"parent": parent, "blas_threads": sorted({i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"}),
-            "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS")}
+    return {"parent": parent, "ppid": os.getppid(), "safe_path": os.environ.get("PYTHONSAFEPATH"),
+            "marker": os.environ.get(SAFE_PATH_ADDED),
+            "blas_threads": sorted({i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"})}
 
 
-@pytest.mark.skipif(not Path("/proc/self/cmdline").exists(), reason="reads the parent's command line from /proc")
-def test_the_local_cluster_s_workers_fork_from_a_warm_fork_server():
-    """D55: the workers are children of multiprocessing's fork server (not spawned interpreters),
-    whose numpy was imported with Dask's pre-spawn environment: BLAS on one thread, as a spawned
-    worker has it; and this process's environment is left as it was."""
-    before = os.environ.get("OPENBLAS_NUM_THREADS")
-    campaign.start_fork_server()
-    assert os.environ.get("OPENBLAS_NUM_THREADS") == before
+@pytest.mark.skipif(not Path("/proc/self/cmdline").exists(), reason="reads process details from /proc")
+def test_the_local_cluster_s_workers_fork_from_a_warm_fork_server(monkeypatch):
+    """D55: the workers are children of the fork server start_fork_server started (not spawned
+    interpreters, nor a server Dask starts itself), whose environment had Dask's pre-spawn
+    variables when it imported numpy (BLAS on one thread, as a spawned worker has it) and no
+    current folder on the path; this process's environment is left as it was, and the workers
+    drop the server's PYTHONSAFEPATH."""
+    import multiprocessing.forkserver
+
+    for key in PRE_SPAWN:
+        monkeypatch.delenv(key, raising=False)
+    user_safe_path = os.environ.get("PYTHONSAFEPATH")
+    before = dict(os.environ)
+    assert campaign.start_fork_server()
+    assert dict(os.environ) == before
+    server = multiprocessing.forkserver._forkserver._forkserver_pid
+    env = _environ(server)
+    assert env.get("OPENBLAS_NUM_THREADS") == "1" and env.get("PYTHONSAFEPATH") == (user_safe_path or "1"), env
     with campaign.engine(2, None, lambda text: None) as client:
         workers = list(client.run(_worker_process).values())
     assert len(workers) == 2
     for worker in workers:
-        assert "from multiprocessing.forkserver import main" in worker["parent"], worker
-        assert worker["blas_threads"] in ([], [1]) and worker["OPENBLAS_NUM_THREADS"] == "1", worker
+        assert worker["ppid"] == server and "from multiprocessing.forkserver import main" in worker["parent"], worker
+        assert worker["blas_threads"] in ([], [1]), worker
+        assert worker["safe_path"] == user_safe_path and worker["marker"] is None, worker
+
+
+SHADOW_CHECK = """
+import os, sys
+from orchestrator.campaigns import campaign
+
+def where():
+    import sys
+    return sys.modules["orchestrator"].__file__
+
+if __name__ == "__main__":
+    with campaign.engine(1, None, print) as client:
+        print("worker:", list(client.run(where).values())[0], flush=True)
+    os._exit(0)
+"""
+
+
+@pytest.mark.skipif(sys.version_info >= (3, 12, 8) or not hasattr(os, "fork"),
+                    reason="Python 3.11's fork server puts the current folder first on its path")
+def test_a_package_in_the_current_folder_does_not_shadow_ours_in_the_workers(tmp_path):
+    """The fork server imports its preloads at start; on Python 3.11 with the current folder first
+    on its path, a folder named ``orchestrator`` there replaced this package in every worker (D55)."""
+    (tmp_path / "script").mkdir()
+    (tmp_path / "script" / "check.py").write_text(SHADOW_CHECK)
+    (tmp_path / "cwd" / "orchestrator").mkdir(parents=True)
+    (tmp_path / "cwd" / "orchestrator" / "__init__.py").write_text("")
+    proc = subprocess.run([sys.executable, str(tmp_path / "script" / "check.py")], cwd=tmp_path / "cwd",
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert f"worker: {ROOT / 'orchestrator' / '__init__.py'}" in proc.stdout, proc.stdout + proc.stderr[-3000:]
 
 
 @pytest.mark.skipif(not Path("/proc/self/cmdline").exists(), reason="reads the parent's command line from /proc")

@@ -90,14 +90,21 @@ def test_plant_reports_the_pitch_singularity_and_keeps_finite_outputs(instance):
     assert abs(inst.vector("eta")[4]) < math.radians(88.0)
 
 
-def test_plant_with_nan_input_fails_cleanly(instance):
+@pytest.mark.parametrize("tau, tau_ext, culprit", [
+    ([math.nan, 0, 0, 0, 0, 0], [0] * 6, "input tau[1] = nan"),
+    ([0] * 6, [0, 0, 0, 0, 0, math.inf], "input tau_ext[6] = inf"),
+    ([0, math.inf, 0, 0, 0, 0], [0, -math.inf, 0, 0, 0, 0], "input tau[2] = inf"),  # their sum is nan
+])
+def test_plant_with_a_non_finite_input_fails_cleanly(instance, recwarn, tau, tau_ext, culprit):
     inst = instance("auh_plant")
     inst.initialize()
-    inst.set_vector("tau", [math.nan, 0, 0, 0, 0, 0])
+    inst.set_vector("tau", tau)
+    inst.set_vector("tau_ext", tau_ext)
     with pytest.raises(FMICallException):
         inst.fmu.doStep(0.0, 0.01)
-    assert any("not finite" in text for _, text in inst.messages)
+    assert any(f"{culprit} is not finite at t = 0 s; the step was not taken" in text for _, text in inst.messages)
     assert np.all(np.isfinite(inst.vector("eta")))
+    assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]
 
 
 def test_plant_F_output_is_the_lumped_uncertainty(instance):

@@ -86,8 +86,9 @@ class AuhPlant(PortSlave):
         self._publish()
 
     def do_step(self, current_time, step_size):
-        load = (self.tau + self.tau_ext).tolist()
-        if not math.isfinite(sum(load)):  # one cheap test of both inputs (6 floats); the culprit only if it fails
+        # in Python floats: the same sums as numpy's, and inf + -inf gives nan without numpy's RuntimeWarning
+        load = [a + b for a, b in zip(self.tau.tolist(), self.tau_ext.tolist())]
+        if not math.isfinite(sum(load)):  # one cheap test of both inputs; find the culprit only if it fails
             for name, value in (("tau", self.tau), ("tau_ext", self.tau_ext)):
                 bad = np.flatnonzero(~np.isfinite(value))
                 if bad.size:  # (a sum of finite values can overflow too)

@@ -364,7 +364,7 @@ LOCAL_CLUSTER_PACE = {
 FORKSERVER_PRELOAD = ("distributed", "numpy", "fmpy", "orchestrator.runner", "orchestrator.campaigns.campaign")
 
 
-def start_fork_server() -> None:
+def start_fork_server() -> bool:
     """Start the fork server of the LocalCluster's workers now, in the background (D55).
 
     Dask's nannies spawn each worker as a fresh interpreter that imports ``distributed`` again
@@ -373,8 +373,13 @@ def start_fork_server() -> None:
     from one single-threaded server that imports :data:`FORKSERVER_PRELOAD` on another core
     while this process is still busy. The server starts with the environment Dask's nanny
     sets before a spawn (``distributed.nanny.pre-spawn-environ``: BLAS on one thread,
-    ``MALLOC_TRIM_THRESHOLD_``), which must hold when numpy is imported; it lives as long as
-    this process and serves every LocalCluster it starts.
+    ``MALLOC_TRIM_THRESHOLD_``), which must hold when numpy is imported, and without the
+    current folder on its ``sys.path`` (Python 3.11's server ignores the path it is sent and
+    puts that folder first, where a package of one of these names would shadow the real one).
+    It lives as long as this process and serves every LocalCluster it starts, and any other
+    ``forkserver`` use in this process (Python 3.14's default start method).
+
+    Returns False, having started nothing, where the platform has no fork server.
     """
     import importlib.util
     import multiprocessing
@@ -383,12 +388,18 @@ def start_fork_server() -> None:
     import dask
     import yaml
 
+    from .worker_setup import SAFE_PATH_ADDED
+
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return False
     # distributed's own defaults file, read without importing distributed (that is what overlaps)
     package = importlib.util.find_spec("distributed").submodule_search_locations[0]
     defaults = yaml.safe_load(Path(package, "distributed.yaml").read_text())["distributed"]["nanny"]["pre-spawn-environ"]
     configured = dask.config.get("distributed.nanny.pre-spawn-environ", default={})
     env = {k: os.environ.get(k, str(v)) for k, v in (defaults | configured).items() if v is not None}
     env.setdefault("PYTHONHASHSEED", "6640")  # the seed Dask's nanny gives a spawned worker
+    if "PYTHONSAFEPATH" not in os.environ:  # the workers drop it again (worker_setup)
+        env |= {"PYTHONSAFEPATH": "1", SAFE_PATH_ADDED: "1"}
     multiprocessing.get_context("forkserver").set_forkserver_preload(list(FORKSERVER_PRELOAD))
     saved = {k: os.environ.get(k) for k in env}
     os.environ.update(env)
@@ -400,25 +411,30 @@ def start_fork_server() -> None:
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
+    return True
 
 
 @contextlib.contextmanager
 def engine(workers: int | None, scheduler: str | None, log):
     """A ``distributed.Client``: of a LocalCluster of ``workers`` one-thread processes started
     (and stopped) here, or of the existing cluster at ``scheduler``."""
-    method = "spawn"
-    if scheduler is None:
-        try:  # first: it imports on another core while this process starts the scheduler
-            start_fork_server()
-            method = "forkserver"
-        except OSError as err:  # e.g. no room for its Unix socket: Dask's default still works
-            log(f"auh-formation: warning: no fork server for the workers ({err}); spawning them instead")
     import dask
+
+    # Dask's default (spawn) is replaced by the warm fork server; a user's explicit fork is kept
+    method = dask.config.get("distributed.worker.multiprocessing-method", "spawn")
+    if scheduler is None and method != "fork":
+        try:  # first: it imports on another core while this process starts the scheduler
+            if start_fork_server():
+                method = "forkserver"
+        except Exception as err:  # e.g. no room for its Unix socket: only a speed-up, Dask's default still works
+            log(f"auh-formation: warning: no fork server for the workers ({type(err).__name__}: {err}); "
+                "spawning them instead")
     from distributed import Client, LocalCluster
 
     cluster = None
+    preload = [*dask.config.get("distributed.worker.preload", []), "orchestrator.campaigns.worker_setup"]
     local = {**LOCAL_CLUSTER_PACE, "distributed.worker.multiprocessing-method": method,
-             "distributed.worker.preload": ["orchestrator.campaigns.worker_setup"]}  # Ctrl-C is the command's
+             "distributed.worker.preload": preload}  # the user's preloads, then ours: Ctrl-C is the command's
     with dask.config.set({"distributed.scheduler.allowed-failures": 0,  # we retry a dead worker's case once (D34)
                           "distributed.scheduler.worker-saturation": 1.0,  # one case per worker at a time
                           **(local if scheduler is None else {})}):

@@ -1,17 +1,29 @@
 """Set-up of the worker processes of the campaign's LocalCluster (a Dask worker preload).
 
-Ctrl-C in a terminal reaches every process of the command's process group, the workers too:
+**Ctrl-C.** In a terminal it reaches every process of the command's process group, the workers too:
 each then ended with a ``KeyboardInterrupt`` traceback of its own, printed under the
 campaign's message. The command itself handles Ctrl-C (it cancels what is left, keeps every
 finished case and stops the cluster, whose nannies stop the workers), so the LocalCluster's
-workers ignore it. Workers of an external ``--scheduler`` cluster are not touched.
+workers ignore it (a SIGINT between a worker's fork and this set-up can still end it with a
+traceback). Workers of an external ``--scheduler`` cluster are not touched.
+
+**The fork server's safe path.** :func:`~orchestrator.campaigns.campaign.start_fork_server`
+starts the server with ``PYTHONSAFEPATH=1`` (unless the user had set it), which its forked
+workers inherit; they drop it again, so that an interpreter a case starts sees the user's
+environment.
 """
 
 from __future__ import annotations
 
+import os
 import signal
+
+#: Set (to "1") in the fork server's environment when it was given ``PYTHONSAFEPATH`` for itself.
+SAFE_PATH_ADDED = "AUH_FORMATION_FORK_SERVER_SAFE_PATH"
 
 
 def dask_setup(worker) -> None:
     """Called by Dask in each worker process at start (``distributed.worker.preload``), in its main thread."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if os.environ.pop(SAFE_PATH_ADDED, None) == "1":
+        os.environ.pop("PYTHONSAFEPATH", None)

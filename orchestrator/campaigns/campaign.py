@@ -386,15 +386,15 @@ def start_fork_server() -> bool:
     import multiprocessing.forkserver
 
     import dask
-    import yaml
 
     from .worker_setup import SAFE_PATH_ADDED
 
     if "forkserver" not in multiprocessing.get_all_start_methods():
         return False
-    # distributed's own defaults file, read without importing distributed (that is what overlaps)
+    # distributed's own defaults file, read (by dask's loader) without importing distributed: that is what overlaps
     package = importlib.util.find_spec("distributed").submodule_search_locations[0]
-    defaults = yaml.safe_load(Path(package, "distributed.yaml").read_text())["distributed"]["nanny"]["pre-spawn-environ"]
+    (shipped,) = dask.config.collect_yaml(paths=[str(Path(package, "distributed.yaml"))])
+    defaults = shipped["distributed"]["nanny"]["pre-spawn-environ"]
     configured = dask.config.get("distributed.nanny.pre-spawn-environ", default={})
     env = {k: os.environ.get(k, str(v)) for k, v in (defaults | configured).items() if v is not None}
     env.setdefault("PYTHONHASHSEED", "6640")  # the seed Dask's nanny gives a spawned worker

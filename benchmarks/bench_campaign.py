@@ -60,10 +60,19 @@ def sweep_text(cases: int, stop_time: float) -> str:
             f'[[axes]]\npath = "controller.parameters.Gamma"\nvalues = {gammas(cases)!r}\n')
 
 
+def write_sweep(work: Path, cases: int, stop_time: float) -> Path:
+    sweep = work / "bench.toml"
+    sweep.write_text(sweep_text(cases, stop_time))
+    return sweep
+
+
+def case_scenario(gamma: float, stop_time: float):
+    """One case as a scenario (what the sweep's case of this ``Gamma`` is)."""
+    return with_overrides(load_scenario(TWO_AUH), {"simulation.stop_time": stop_time, "controller.parameters.Gamma": gamma})
+
+
 def sequential(cases: int, stop_time: float, work: Path) -> float:
-    base = load_scenario(TWO_AUH)
-    scenarios = [with_overrides(base, {"simulation.stop_time": stop_time, "controller.parameters.Gamma": g})
-                 for g in gammas(cases)]
+    scenarios = [case_scenario(g, stop_time) for g in gammas(cases)]
     wall0 = time.perf_counter()
     for i, scenario in enumerate(scenarios):
         result = run_scenario(scenario, out_dir=work / f"s{i}")
@@ -73,9 +82,7 @@ def sequential(cases: int, stop_time: float, work: Path) -> float:
 
 def _run_one(gamma: float, stop_time: float, out: Path) -> bool:
     """One case in a pool process (module level: the spawned processes import it)."""
-    scenario = with_overrides(load_scenario(TWO_AUH), {"simulation.stop_time": stop_time,
-                                                       "controller.parameters.Gamma": gamma})
-    return run_scenario(scenario, out_dir=out).complete
+    return run_scenario(case_scenario(gamma, stop_time), out_dir=out).complete
 
 
 def pool(cases: int, workers: int, stop_time: float, work: Path) -> float:
@@ -96,9 +103,8 @@ def campaign(cases: int, workers: int, stop_time: float, work: Path) -> tuple[fl
     ``distributed`` and started the fork server by the second repeat, which a user's
     ``auh-formation sweep`` has not): timed there from the call, our package imported, as
     the sequential side is."""
-    sweep = work / "bench.toml"
-    sweep.write_text(sweep_text(cases, stop_time))
-    child = subprocess.run([sys.executable, __file__, "--one-campaign", str(sweep), str(work / "campaign"), str(workers)],
+    child = subprocess.run([sys.executable, __file__, "--one-campaign", str(write_sweep(work, cases, stop_time)),
+                            str(work / "campaign"), str(workers)],
                            capture_output=True, text=True)
     assert child.returncode == 0, child.stderr[-2000:]
     total, inner = json.loads(child.stdout.strip().splitlines()[-1])
@@ -142,9 +148,7 @@ def commands(cases: int, workers: int, stop_time: float, work: Path) -> tuple[fl
         case = work / f"case{i}.toml"
         case.write_text(case_text(gamma, stop_time))
         runs += _command("run", str(case), "--out", str(work / f"cmd{i}"), "--no-plots", "--overwrite")
-    sweep = work / "cmd_sweep.toml"
-    sweep.write_text(sweep_text(cases, stop_time))
-    return runs, _command("sweep", str(sweep), "--out", str(work / "cmd_campaign"), "--no-plots", "--workers", str(workers))
+    return runs, _command("sweep", str(write_sweep(work, cases, stop_time)), "--out", str(work / "cmd_campaign"), "--no-plots", "--workers", str(workers))
 
 
 def main() -> None:

@@ -380,21 +380,32 @@ def test_scheduler_gives_the_same_table(local_campaign, dask_cluster, tmp_path):
     assert table[0].startswith("time,") and len(table) == 1 + 11  # 0.5 s at output_interval 0.05 s
 
 
+def interrupt_after_a_case(cmd: list[str], out: Path, whole_group: bool = False) -> tuple[int, str]:
+    """Run a sweep command and send it SIGINT once a case's summary is in ``out`` (with
+    ``whole_group``, to its whole process group, as a terminal's Ctrl-C does); its exit code and stderr."""
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=whole_group)
+    try:
+        deadline = time.monotonic() + 600
+        while not list(out.glob("cases/*/summary.json")) and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.02)
+        assert proc.poll() is None, proc.communicate()[1]  # still running: the interrupt comes mid-campaign
+        if whole_group:
+            os.killpg(proc.pid, signal.SIGINT)
+        else:
+            proc.send_signal(signal.SIGINT)
+        _, stderr = proc.communicate(timeout=600)
+    finally:
+        proc.kill()
+    return proc.returncode, stderr
+
+
 @pytest.mark.scenario
 def test_interrupt_then_resume(local_campaign, tmp_path):
     path, local_out, _ = local_campaign
     out = tmp_path / "out"
     cmd = [str(BIN / "auh-formation"), "sweep", str(path), "--out", str(out), "--workers", "1", "--no-plots"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        deadline = time.monotonic() + 600
-        while not list(out.glob("cases/*/summary.json")) and time.monotonic() < deadline and proc.poll() is None:
-            time.sleep(0.02)
-        proc.send_signal(signal.SIGINT)
-        _, stderr = proc.communicate(timeout=600)
-    finally:
-        proc.kill()
-    assert proc.returncode == 1, stderr
+    returncode, stderr = interrupt_after_a_case(cmd, out)
+    assert returncode == 1, stderr
     rows = read_csv(out / "campaign.csv")
     finished = [r for r in rows if r["status"] in ("ok", "failed")]
     assert 1 <= len(finished) < 4 and {r["status"] for r in rows} >= {"interrupted"}
@@ -422,18 +433,9 @@ def test_ctrl_c_in_a_terminal_prints_no_worker_tracebacks(tmp_path):
     path = write(tmp_path, f'base = "{ROOT / "scenarios" / "two_auh.toml"}"\n[overrides]\n"simulation.stop_time" = 30.0\n'
                            '[[axes]]\npath = "controller.parameters.Gamma"\nvalues = [0.001, 0.002, 0.004, 0.008]\n')
     out = tmp_path / "out"
-    proc = subprocess.Popen([str(BIN / "auh-formation"), "sweep", str(path), "--out", str(out), "--workers", "2",
-                             "--no-plots"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
-    try:
-        deadline = time.monotonic() + 600
-        while not list(out.glob("cases/*/summary.json")) and time.monotonic() < deadline and proc.poll() is None:
-            time.sleep(0.02)
-        assert proc.poll() is None, proc.communicate()[1]  # still running: the interrupt comes mid-campaign
-        os.killpg(proc.pid, signal.SIGINT)  # as a terminal does
-        _, stderr = proc.communicate(timeout=600)
-    finally:
-        proc.kill()
-    assert proc.returncode == 1 and "interrupted; finished cases kept" in stderr, stderr
+    cmd = [str(BIN / "auh-formation"), "sweep", str(path), "--out", str(out), "--workers", "2", "--no-plots"]
+    returncode, stderr = interrupt_after_a_case(cmd, out, whole_group=True)
+    assert returncode == 1 and "interrupted; finished cases kept" in stderr, stderr
     assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr, stderr
     assert {r["status"] for r in read_csv(out / "campaign.csv")} >= {"ok", "interrupted"}
 

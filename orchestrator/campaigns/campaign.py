@@ -40,6 +40,7 @@ from auh_formation.files import atomic_write_text
 # The project's scenario and run API, in one place (see the module docstring).
 from ..formation.scenario import Scenario, ScenarioError, load_scenario, parse_scenario, with_overrides
 from ..formation.structure import formation
+from ..master.execution import temporary_environment
 from ..runner import InputError, prepare, run_scenario
 from .sweep_file import Case, Sweep, SweepError, expand, load_sweep
 
@@ -401,16 +402,8 @@ def start_fork_server() -> bool:
     if "PYTHONSAFEPATH" not in os.environ:  # the workers drop it again (worker_setup)
         env |= {"PYTHONSAFEPATH": "1", SAFE_PATH_ADDED: "1"}
     multiprocessing.get_context("forkserver").set_forkserver_preload(list(FORKSERVER_PRELOAD))
-    saved = {k: os.environ.get(k) for k in env}
-    os.environ.update(env)
-    try:
+    with temporary_environment(env):
         multiprocessing.forkserver.ensure_running()
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
     return True
 
 

@@ -17,8 +17,10 @@ says how far the run got. Leaving the ``with`` block frees every instance.
 
 from __future__ import annotations
 
+import os
 import time as wallclock
 from collections.abc import Callable
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -62,6 +64,22 @@ def resolve_descriptions(structure: SystemStructure, descriptions=None) -> dict[
 
 #: environment for processes an execution starts: their BLAS single-threaded, as the master's
 SINGLE_THREADED_BLAS = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+@contextmanager
+def temporary_environment(values: dict[str, str]):
+    """``os.environ`` with ``values`` set, for a process started meanwhile; restored afterwards.
+    To keep a variable the user has set, pass its current value (``os.environ.get(key, default)``)."""
+    saved = {key: os.environ.get(key) for key in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for key, value in saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
 
 
 class ExecutionBase:

@@ -58,7 +58,6 @@ import pickle
 import signal
 import time as wallclock
 from collections.abc import Callable
-from contextlib import contextmanager
 from dataclasses import dataclass
 from multiprocessing.connection import wait
 from multiprocessing.shared_memory import SharedMemory
@@ -68,7 +67,8 @@ import numpy as np
 
 from .algorithm import (FixedStepAlgorithm, binary_block, block_of, calculate_functions, propagate,
                         resolve_connections, resolve_functions, step_simulators)
-from .execution import SINGLE_THREADED_BLAS, ExecutionBase, read_descriptions, resolve_descriptions
+from .execution import (SINGLE_THREADED_BLAS, ExecutionBase, read_descriptions, resolve_descriptions,
+                        temporary_environment)
 from .slave import BinaryBlock, SimulationError, Slave, exit_skipping_library_teardown, unpack
 from .structure import StructureError, SystemStructure
 
@@ -357,18 +357,6 @@ class _Fixed:
         return self.values
 
 
-@contextmanager
-def _environment(values: dict[str, str]):
-    """``os.environ`` with ``values`` added where unset, restored afterwards."""
-    added = {key: value for key, value in values.items() if key not in os.environ}
-    os.environ.update(added)
-    try:
-        yield
-    finally:
-        for key in added:
-            os.environ.pop(key, None)
-
-
 # -- the worker process --------------------------------------------------------------
 @dataclass
 class _Plan:
@@ -549,7 +537,8 @@ class ParallelExecution(ExecutionBase):
             mine, theirs = context.Pipe()
             process = context.Process(target=_worker_main, args=(plan, theirs), daemon=True,
                                       name=f"cosim-worker-{index + 1}")
-            with _environment(SINGLE_THREADED_BLAS):  # a spawned worker inherits os.environ
+            # a spawned worker inherits os.environ; a thread count the user set stays
+            with temporary_environment({k: os.environ.get(k, v) for k, v in SINGLE_THREADED_BLAS.items()}):
                 process.start()
             theirs.close()
             self.processes.append(process)

@@ -4,18 +4,21 @@
 
 All vectors are body-fixed, forces in N and moments in N m, about the body origin CO.
 
-The force terms are evaluated four times per RK4 step on the plant's hot path, so
-:func:`internal_forces` takes floats and returns a 6-tuple of floats, written out element
-by element (issue 12): for 6-vectors that is several times faster than numpy's per-call
-overhead or comprehensions. ``np.asarray`` of a result gives an array.
+The force terms are evaluated four times per RK4 step on the plant's hot path, so they are
+written out element by element on floats (issue 12: for 6-vectors several times faster than
+numpy's per-call overhead or comprehensions), once, as the template :func:`forces_source`,
+which is compiled per vehicle with its constants folded in (:mod:`auh_formation.codegen`).
+:func:`internal_forces` returns a 6-tuple of floats; ``np.asarray`` of it gives an array.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
 
+from .codegen import compile_function, linear_combination, product, total
 from .kinematics import Smtrx
 
 
@@ -68,8 +71,74 @@ def force_constants(M: np.ndarray, D_lin, D_quad, W: float, B: float, r_g, r_b) 
     return (*np.asarray(M, float).ravel().tolist(), *map(float, D_lin), *map(float, D_quad), W - B, *arms)
 
 
+NU = ("u", "v", "w", "p", "q", "r")
+
+
+def forces_source(c: tuple[float, ...], k_u: float, fold: bool = True) -> list[str]:
+    """Source lines that set ``c1 .. c6`` to ``C(nu) nu + D(nu) nu + g(eta) + k_u Delta(nu)``.
+
+    The lines read the floats ``u, v, w, p, q, r`` (body velocity) and ``sth, cth, sphi, cphi``
+    (sine and cosine of pitch and roll), and ``cos`` and ``sin``; the vehicle's constants ``c``
+    (:func:`force_constants`) and ``k_u`` are written in as literals, and with ``fold`` every
+    product by a zero constant is left out (:mod:`auh_formation.codegen`). The one
+    implementation of these terms: :func:`internal_forces` and the plant's right-hand side
+    both compile it.
+
+    The four terms, summed per component in this order:
+
+    * Coriolis-centripetal ``C(nu) nu`` for ``C = m2c(M, nu)`` (Fossen 2021, eq. 3.46) without
+      forming the matrix: with ``a = M11 nu1 + M12 nu2`` and ``b = M21 nu1 + M22 nu2`` it is
+      ``[nu2 x a, nu1 x a + nu2 x b]`` (tested against :func:`m2c`);
+    * diagonal linear and quadratic damping ``(D_lin + D_quad |nu|) nu`` (eq. 6.58, 6.61);
+    * restoring forces ``g(eta)`` (eq. 4.6) with ``W - B`` and the arms ``r_g W - r_b B``;
+    * the unmodelled dynamics of the paper's section 5 (docs/method.md section 1),
+      ``Delta = [cos(u)^2 + 1, sin(v)^2 + 1, 0.1 w^2 + 1, 1 - cos(p)^2, 1 - sin(q)^2, 0.2 r^2]``.
+    """
+    M, l, quad, (wb, mx, my, mz) = c[:36], c[36:42], c[42:48], c[48:52]
+    lines = [f"{a} = {linear_combination(M[6 * i:6 * i + 6], NU, fold)}"
+             for i, a in enumerate(("a1", "a2", "a3", "b1", "b2", "b3"))]
+
+    def damping(j: int) -> str | None:  # (l + q |x|) x, a zero part left out
+        x, linear, quadratic = NU[j], l[j] != 0.0 or not fold, quad[j] != 0.0 or not fold
+        if linear and quadratic:
+            return f"({float(l[j])!r} + {float(quad[j])!r} * abs({x})) * {x}"
+        if quadratic:
+            return f"{float(quad[j])!r} * abs({x}) * {x}"
+        return f"{float(l[j])!r} * {x}" if linear else None
+
+    def restoring(*terms) -> str | None:
+        kept = total(terms)
+        return None if kept == "0.0" else f"({kept})"
+
+    rows = (
+        ("q * a3 - r * a2", damping(0), product(wb, "sth", fold)),
+        ("r * a1 - p * a3", damping(1), product(-wb, "cth * sphi", fold)),
+        ("p * a2 - q * a1", damping(2), product(-wb, "cth * cphi", fold)),
+        ("v * a3 - w * a2 + q * b3 - r * b2", damping(3),
+         restoring(product(-my, "cth * cphi", fold), product(mz, "cth * sphi", fold))),
+        ("w * a1 - u * a3 + r * b1 - p * b3", damping(4),
+         restoring(product(mz, "sth", fold), product(mx, "cth * cphi", fold))),
+        ("u * a2 - v * a1 + p * b2 - q * b1", damping(5),
+         restoring(product(-mx, "cth * sphi", fold), product(-my, "sth", fold))),
+    )
+    lines += [f"c{j + 1} = {total(row)}" for j, row in enumerate(rows)]
+    if k_u != 0.0 or not fold:
+        delta = ("cos(u) ** 2 + 1.0", "sin(v) ** 2 + 1.0", "0.1 * w * w + 1.0", "1.0 - cos(p) ** 2",
+                 "1.0 - sin(q) ** 2", "0.2 * r * r")
+        scale = "" if fold and k_u == 1.0 else f"{float(k_u)!r} * "  # 1.0 * x is x
+        lines += [f"c{j + 1} = c{j + 1} + {scale}({d})" for j, d in enumerate(delta)]
+    return lines
+
+
+@functools.lru_cache(maxsize=64)
+def _compiled_forces(c: tuple[float, ...], k_u: float):
+    body = ["u, v, w, p, q, r = nu", "sth, cth, sphi, cphi = sin(theta), cos(theta), sin(phi), cos(phi)",
+            *forces_source(c, k_u), "return c1, c2, c3, c4, c5, c6"]
+    return compile_function("internal_forces", "phi, theta, nu", body, {"cos": math.cos, "sin": math.sin})
+
+
 def internal_forces(c: tuple[float, ...], phi: float, theta: float, nu, k_u: float) -> tuple[float, ...]:
-    """``C(nu) nu + D(nu) nu + g(eta) + k_u Delta(nu)`` (body frame, N and N m).
+    """``C(nu) nu + D(nu) nu + g(eta) + k_u Delta(nu)`` (body frame, N and N m): :func:`forces_source`.
 
     Parameters
     ----------
@@ -82,42 +151,9 @@ def internal_forces(c: tuple[float, ...], phi: float, theta: float, nu, k_u: flo
     k_u : float
         Scale of the paper's ``Delta(nu)``; 0 leaves it out.
 
-    The four terms, summed per component in this order:
-
-    * Coriolis-centripetal ``C(nu) nu`` for ``C = m2c(M, nu)`` (Fossen 2021, eq. 3.46) without
-      forming the matrix: with ``a = M11 nu1 + M12 nu2`` and ``b = M21 nu1 + M22 nu2`` it is
-      ``[nu2 x a, nu1 x a + nu2 x b]`` (tested against :func:`m2c`);
-    * diagonal linear and quadratic damping ``(D_lin + D_quad |nu|) nu`` (eq. 6.58, 6.61);
-    * restoring forces ``g(eta)`` (eq. 4.6) with ``W - B`` and the arms ``r_g W - r_b B``;
-    * the unmodelled dynamics of the paper's section 5 (docs/method.md section 1),
-      ``Delta = [cos(u)^2 + 1, sin(v)^2 + 1, 0.1 w^2 + 1, 1 - cos(p)^2, 1 - sin(q)^2, 0.2 r^2]``.
-
-    Written out on plain floats (one function, no temporaries): this runs four times per
-    RK4 step, and unrolled arithmetic is several times faster than numpy or comprehensions
-    on 6-vectors.
+    Compiled once per vehicle and ``k_u`` (cached), with the vehicle's constants folded in.
     """
-    (m00, m01, m02, m03, m04, m05, m10, m11, m12, m13, m14, m15, m20, m21, m22, m23, m24, m25,
-     m30, m31, m32, m33, m34, m35, m40, m41, m42, m43, m44, m45, m50, m51, m52, m53, m54, m55,
-     l1, l2, l3, l4, l5, l6, q1, q2, q3, q4, q5, q6, wb, mx, my, mz) = c
-    u, v, w, p, q, r = nu
-    a1 = m00 * u + m01 * v + m02 * w + m03 * p + m04 * q + m05 * r
-    a2 = m10 * u + m11 * v + m12 * w + m13 * p + m14 * q + m15 * r
-    a3 = m20 * u + m21 * v + m22 * w + m23 * p + m24 * q + m25 * r
-    b1 = m30 * u + m31 * v + m32 * w + m33 * p + m34 * q + m35 * r
-    b2 = m40 * u + m41 * v + m42 * w + m43 * p + m44 * q + m45 * r
-    b3 = m50 * u + m51 * v + m52 * w + m53 * p + m54 * q + m55 * r
-    sth, cth = math.sin(theta), math.cos(theta)
-    sphi, cphi = math.sin(phi), math.cos(phi)
-    f1 = q * a3 - r * a2 + (l1 + q1 * abs(u)) * u + wb * sth
-    f2 = r * a1 - p * a3 + (l2 + q2 * abs(v)) * v + -wb * cth * sphi
-    f3 = p * a2 - q * a1 + (l3 + q3 * abs(w)) * w + -wb * cth * cphi
-    f4 = v * a3 - w * a2 + q * b3 - r * b2 + (l4 + q4 * abs(p)) * p + (-my * cth * cphi + mz * cth * sphi)
-    f5 = w * a1 - u * a3 + r * b1 - p * b3 + (l5 + q5 * abs(q)) * q + (mz * sth + mx * cth * cphi)
-    f6 = u * a2 - v * a1 + p * b2 - q * b1 + (l6 + q6 * abs(r)) * r + (-mx * cth * sphi - my * sth)
-    if k_u == 0.0:
-        return f1, f2, f3, f4, f5, f6
-    return (f1 + k_u * (math.cos(u) ** 2 + 1.0), f2 + k_u * (math.sin(v) ** 2 + 1.0), f3 + k_u * (0.1 * w * w + 1.0),
-            f4 + k_u * (1.0 - math.cos(p) ** 2), f5 + k_u * (1.0 - math.sin(q) ** 2), f6 + k_u * (0.2 * r * r))
+    return _compiled_forces(tuple(map(float, c)), float(k_u))(phi, theta, nu)
 
 
 def paper_disturbance(t: float) -> tuple[float, ...]:

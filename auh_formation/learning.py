@@ -81,11 +81,12 @@ class WindowAverage:
         self.t_a, self.t_b = t_a, t_b
         self.total = np.zeros(shape)
         self.covered = 0.0
+        self._scratch = np.empty(shape)  # overlap * W, without a new array every step
 
     def add(self, t: float, h: float, W: np.ndarray) -> None:
         overlap = min(t + h, self.t_b) - max(t, self.t_a)
         if overlap > 0.0:
-            self.total += overlap * W
+            self.total += np.multiply(W, overlap, out=self._scratch)
             self.covered += overlap
 
     def mean(self) -> np.ndarray:

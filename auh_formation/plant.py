@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import hydrodynamics as hd
+from .codegen import compile_function, linear_combination
 from .errors import ParameterError
 from .kinematics import THETA_LIMIT, J, J_dot, check_pitch
 from .vehicles import VECTOR_FIELDS, Vehicle
@@ -56,6 +57,7 @@ class PlantModel:
         self.M_inv = np.linalg.inv(self.M)
         self._forces = hd.force_constants(self.M, v.D_lin, v.D_quad, v.W, v.B, v.r_g, v.r_b)
         self._M_inv_flat = tuple(self.M_inv.ravel().tolist())
+        self._compiled_rhs, self._compiled_key = None, None
 
     def disturbance(self, t: float) -> np.ndarray:
         """Applied disturbance ``k_d tau_d(t)`` (body frame, N and N m)."""
@@ -72,35 +74,17 @@ class PlantModel:
         """``C(nu) nu + D(nu) nu + k_u Delta(nu) + g(eta)`` (body frame)."""
         return np.array(self._internal_forces(np.asarray(eta, float).tolist(), np.asarray(nu, float).tolist()))
 
-    def _rhs(self, eta, nu, loads) -> list[float]:
-        """``[eta_dot, nu_dot]`` (12 floats) for the applied ``loads = tau + k_d tau_d(t)``.
+    @property
+    def _rhs(self):
+        """``rhs(eta, nu, loads) -> [eta_dot, nu_dot]`` (12 floats), compiled for this vehicle.
 
-        ``eta_dot = J(eta) nu`` (the entries of :func:`~auh_formation.kinematics.J`) and
-        ``nu_dot = M^-1 (loads - forces)`` are written out on plain floats (the sums of a
-        row-by-row product, in order): on 6-vectors that is several times faster than numpy
-        calls, comprehensions or helper calls, and this runs four times per RK4 step.
+        Compiled again if ``uncertainty_gain`` or ``theta_limit`` changed since (they are
+        written into it as literals); the vehicle's constants are those of construction.
         """
-        l1, l2, l3, l4, l5, l6 = loads
-        c1, c2, c3, c4, c5, c6 = hd.internal_forces(self._forces, eta[3], eta[4], nu, self.uncertainty_gain)
-        f1, f2, f3, f4, f5, f6 = l1 - c1, l2 - c2, l3 - c3, l4 - c4, l5 - c5, l6 - c6
-        (n00, n01, n02, n03, n04, n05, n10, n11, n12, n13, n14, n15, n20, n21, n22, n23, n24, n25,
-         n30, n31, n32, n33, n34, n35, n40, n41, n42, n43, n44, n45, n50, n51, n52, n53, n54, n55) = self._M_inv_flat
-        phi, theta, psi = eta[3], eta[4], eta[5]
-        check_pitch(theta, self.theta_limit)
-        cphi, sphi = math.cos(phi), math.sin(phi)
-        cth, sth, tth = math.cos(theta), math.sin(theta), math.tan(theta)
-        cpsi, spsi = math.cos(psi), math.sin(psi)
-        u, v, w, p, q, r = nu
-        return (cpsi * cth * u + (-spsi * cphi + cpsi * sth * sphi) * v + (spsi * sphi + cpsi * cphi * sth) * w,
-                spsi * cth * u + (cpsi * cphi + sphi * sth * spsi) * v + (-cpsi * sphi + sth * spsi * cphi) * w,
-                -sth * u + cth * sphi * v + cth * cphi * w, p + sphi * tth * q + cphi * tth * r,
-                cphi * q + -sphi * r, sphi / cth * q + cphi / cth * r,
-                n00 * f1 + n01 * f2 + n02 * f3 + n03 * f4 + n04 * f5 + n05 * f6,
-                n10 * f1 + n11 * f2 + n12 * f3 + n13 * f4 + n14 * f5 + n15 * f6,
-                n20 * f1 + n21 * f2 + n22 * f3 + n23 * f4 + n24 * f5 + n25 * f6,
-                n30 * f1 + n31 * f2 + n32 * f3 + n33 * f4 + n34 * f5 + n35 * f6,
-                n40 * f1 + n41 * f2 + n42 * f3 + n43 * f4 + n44 * f5 + n45 * f6,
-                n50 * f1 + n51 * f2 + n52 * f3 + n53 * f4 + n54 * f5 + n55 * f6)
+        key = (self.uncertainty_gain, self.theta_limit)
+        if self._compiled_key != key:
+            self._compiled_rhs, self._compiled_key = compile_rhs(self._forces, self._M_inv_flat, *key), key
+        return self._compiled_rhs
 
     def _loads(self, t: float, tau) -> tuple[float, ...]:
         """``tau + k_d tau_d(t)`` as floats."""
@@ -167,6 +151,43 @@ class PlantModel:
             raise FloatingPointError(f"plant state is not finite at t = {t + h:.6g} s: {np.array(xs)}")
         check_pitch(x5, self.theta_limit)
         return np.array(xs)
+
+
+def rhs_source(forces: tuple[float, ...], M_inv_flat: tuple[float, ...], k_u: float, fold: bool = True) -> list[str]:
+    """Body of ``rhs(eta, nu, loads)``: ``[eta_dot, nu_dot]`` for the applied ``loads = tau + k_d tau_d(t)``.
+
+    ``eta_dot = J(eta) nu`` (the entries of :func:`~auh_formation.kinematics.J`, Fossen 2021,
+    eq. 2.53) and ``nu_dot = M^-1 (loads - forces)`` with the forces of
+    :func:`~auh_formation.hydrodynamics.forces_source`, written out on plain floats (the sums of
+    a row-by-row product, in order): on 6-vectors several times faster than numpy calls,
+    comprehensions or helper calls, and this runs four times per RK4 step. ``M^-1`` and the
+    force constants are literals; with ``fold`` the products by their zeros are left out.
+    """
+    f = ("f1", "f2", "f3", "f4", "f5", "f6")
+    return [
+        "l1, l2, l3, l4, l5, l6 = loads",
+        "u, v, w, p, q, r = nu",
+        "phi, theta, psi = eta[3], eta[4], eta[5]",
+        "check_pitch(theta, theta_limit)",
+        "cphi, sphi = cos(phi), sin(phi)",
+        "cth, sth, tth = cos(theta), sin(theta), tan(theta)",
+        "cpsi, spsi = cos(psi), sin(psi)",
+        *hd.forces_source(forces, k_u, fold),
+        "f1, f2, f3, f4, f5, f6 = l1 - c1, l2 - c2, l3 - c3, l4 - c4, l5 - c5, l6 - c6",
+        "return (cpsi * cth * u + (-spsi * cphi + cpsi * sth * sphi) * v + (spsi * sphi + cpsi * cphi * sth) * w,",
+        "        spsi * cth * u + (cpsi * cphi + sphi * sth * spsi) * v + (-cpsi * sphi + sth * spsi * cphi) * w,",
+        "        -sth * u + cth * sphi * v + cth * cphi * w, p + sphi * tth * q + cphi * tth * r,",
+        "        cphi * q + -sphi * r, sphi / cth * q + cphi / cth * r,",
+        *(f"        {linear_combination(M_inv_flat[6 * i:6 * i + 6], f, fold)}," for i in range(6)),
+        ")",
+    ]
+
+
+def compile_rhs(forces, M_inv_flat, k_u: float, theta_limit: float, fold: bool = True):
+    """:func:`rhs_source` compiled: ``rhs(eta, nu, loads)``, raising at the pitch limit ``theta_limit``."""
+    namespace = {"cos": math.cos, "sin": math.sin, "tan": math.tan, "check_pitch": check_pitch,
+                 "theta_limit": theta_limit}
+    return compile_function("plant_rhs", "eta, nu, loads", rhs_source(forces, M_inv_flat, k_u, fold), namespace)
 
 
 def plant_from_parameters(p) -> tuple[PlantModel, np.ndarray, int]:

@@ -8,7 +8,7 @@ states, loads and velocities have realistic sizes.
 
 import numpy as np
 import pytest
-from numpy.testing import assert_array_equal
+from numpy.testing import assert_allclose, assert_array_equal
 from reference_core import ReferencePlantStep
 
 from auh_formation.controller import ControllerParameters, FormationController
@@ -66,6 +66,77 @@ def test_plant_open_loop_trajectory_equals_the_previous_formulation():
         tau = np.array([200.0 * np.sin(0.01 * k), -50.0, 30.0 * np.cos(0.02 * k), 5.0, -3.0, 8.0])
         x_new, x_old = new.step(k * H, x_new, tau, H), old.step(k * H, x_old, tau, H)
     assert_array_equal(x_new, x_old)
+
+
+# -- the plant's right-hand side compiled per vehicle (auh_formation.codegen) ----------
+from auh_formation import hydrodynamics as hd  # noqa: E402
+from auh_formation.plant import compile_rhs  # noqa: E402
+from auh_formation.vehicles import Vehicle  # noqa: E402
+
+
+def dense_vehicle(zeros: bool) -> Vehicle:
+    """A vehicle with every constant non-zero (``zeros=False``) or with some damping set to 0."""
+    v = vehicle()
+    v.r_g, v.r_b, v.B = np.array([0.02, -0.01, 0.05]), np.array([-0.01, 0.015, -0.02]), v.W * 1.01
+    if zeros:
+        v.D_lin, v.D_quad = v.D_lin * np.array([1, 0, 1, 0, 1, 1]), v.D_quad * np.array([0, 1, 1, 0, 1, 0])
+    return v
+
+
+@pytest.mark.parametrize("vehicle_name, k_u", [
+    ("paper_disc", 1.0), ("paper_disc", 0.0), ("paper_disc", 2.5), ("bluerov2_heavy", 1.0),
+    ("dense", 1.0), ("dense with zero damping", 0.0), ("dense with zero damping", 0.7),
+])
+def test_folding_the_constants_keeps_every_bit(vehicle_name, k_u):
+    """Leaving out the products by zero constants gives the full expression's values exactly."""
+    v = dense_vehicle("zero" in vehicle_name) if vehicle_name.startswith("dense") else vehicle(vehicle_name)
+    plant = PlantModel(v, uncertainty_gain=k_u)
+    folded, full = (compile_rhs(plant._forces, plant._M_inv_flat, k_u, plant.theta_limit, fold)
+                    for fold in (True, False))
+    rng = np.random.default_rng(12)
+    for _ in range(500):
+        eta = rng.uniform(-1.2, 1.2, 6).tolist()
+        nu = (rng.normal(size=6) * rng.choice([0.01, 1.0, 5.0])).tolist()
+        loads = (rng.normal(size=6) * 100.0).tolist()
+        assert folded(eta, nu, loads) == full(eta, nu, loads)
+
+
+def test_the_paper_vehicle_compiles_without_products_by_zero():
+    """Its M has 10 non-zero entries of 36 and W = B: the folded right-hand side multiplies by none of the zeros."""
+    plant = PlantModel(vehicle())
+    source = plant._rhs.source
+    assert " 0.0 *" not in source and "-0.0 *" not in source
+    full = compile_rhs(plant._forces, plant._M_inv_flat, 1.0, plant.theta_limit, fold=False).source
+    zeros = plant._forces[:36].count(0.0) + plant._M_inv_flat.count(0.0)
+    assert zeros == 52 and full.count(" * ") - source.count(" * ") >= zeros
+
+
+def test_compiled_forces_equal_the_matrix_form():
+    """``internal_forces`` (compiled) against ``C(nu) nu + D(nu) nu + g(eta)`` built from matrices."""
+    v = dense_vehicle(zeros=True)
+    c = hd.force_constants(v.M, v.D_lin, v.D_quad, v.W, v.B, v.r_g, v.r_b)
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        phi, theta = rng.uniform(-1.0, 1.0, 2)
+        nu = rng.normal(size=6)
+        D = np.diag(v.D_lin + v.D_quad * np.abs(nu))
+        fg = v.W * np.array([-np.sin(theta), np.cos(theta) * np.sin(phi), np.cos(theta) * np.cos(phi)])
+        f_b = -v.B / v.W * fg
+        g = -np.r_[fg + f_b, np.cross(v.r_g, fg) + np.cross(v.r_b, f_b)]  # Fossen 2021, eq. 4.6
+        expected = hd.m2c(v.M, nu) @ nu + D @ nu + g
+        assert_allclose(hd.internal_forces(c, phi, theta, nu.tolist(), 0.0), expected, rtol=1e-12, atol=1e-9)
+
+
+def test_a_changed_uncertainty_gain_or_pitch_limit_recompiles():
+    x = np.r_[0.0, 0.0, 0.0, 0.1, 0.4, 0.3, 1.5, 0.3, -0.2, 0.05, 0.02, 0.2]
+    tau = np.array([100.0, -20.0, 5.0, 1.0, -2.0, 3.0])
+    plant = PlantModel(vehicle(), uncertainty_gain=0.0)
+    plant.step(0.0, x, tau, H)
+    plant.uncertainty_gain = 2.0
+    assert_array_equal(plant.step(0.0, x, tau, H), PlantModel(vehicle(), uncertainty_gain=2.0).step(0.0, x, tau, H))
+    plant.theta_limit = 0.3
+    with pytest.raises(Exception, match="pitch angle"):
+        plant.step(0.0, x, tau, H)
 
 
 # -- the controller: per-DOF floats, regrouped Euler weight step (rounding changes) ----

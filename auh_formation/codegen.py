@@ -2,22 +2,35 @@
 
 A vehicle's inertia, damping and restoring constants do not change during a run, and many of
 them are structural zeros (a body symmetric about two planes has 10 non-zero entries of 36 in
-``M``). The plant's right-hand side is therefore written once as a template here and compiled
-for each vehicle with its constants as literals, leaving out every product by an exact zero, as a
-Modelica tool folds parameters before it simulates (issue 12).
+``M``). The plant's right-hand side is therefore written once as a template and compiled for
+each vehicle with its constants as literals, leaving out every product by an exact zero, as a
+Modelica tool folds parameters before it simulates (issue 12, docs/deviations.md D56).
 
 Leaving out ``0.0 * x`` from a sum does not change a finite result: ``s + 0.0 * x`` equals ``s``
-in IEEE arithmetic for finite ``x`` (at most the sign of a zero result differs). So the compiled
-function gives the values of the same expression with every term kept, bit for bit;
-``fold=False`` keeps every term, which the tests use to show it.
+in IEEE arithmetic for finite ``x``; at most the sign of a zero result differs. ``fold=False``
+keeps every term, which the tests use to show it.
+
+Compiled functions are cached by their source (:func:`compile_function`) and looked up by a
+short key (:data:`kernels`), so a model keeps only data, which its FMU state can copy and
+serialise, and building the same vehicle again compiles nothing. Both caches are bounded.
 """
 
 from __future__ import annotations
 
-import itertools
+import hashlib
 import linecache
+import math
 
-_serial = itertools.count(1)
+#: entries kept in each cache; the oldest goes first (a campaign worker builds many models)
+CACHE_SIZE = 256
+
+
+def literal(value: float) -> str:
+    """``value`` as a Python literal that reads back to the same float; it must be finite."""
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f"the constant {value!r} is not finite: a compiled expression needs finite constants")
+    return repr(value)
 
 
 def product(coefficient: float, factor: str, fold: bool = True) -> str | None:
@@ -28,7 +41,7 @@ def product(coefficient: float, factor: str, fold: bool = True) -> str | None:
     """
     if fold and coefficient == 0.0:
         return None
-    return f"{float(coefficient)!r} * {factor}"
+    return f"{literal(coefficient)} * {factor}"
 
 
 def total(terms) -> str:
@@ -42,20 +55,64 @@ def linear_combination(coefficients, names, fold: bool = True) -> str:
     return total(product(c, n, fold) for c, n in zip(coefficients, names))
 
 
-def compile_function(name: str, arguments: str, body: list[str], namespace: dict):
-    """The function ``def name(arguments): body`` compiled in ``namespace``.
+def digest(*values) -> str:
+    """A short key of the ``repr`` of ``values`` (floats print exactly), for :data:`kernels`."""
+    return hashlib.blake2b(repr(values).encode(), digest_size=12).hexdigest()
 
-    The source is registered with :mod:`linecache` under a file name of its own, so that a
-    traceback through it shows the generated lines, and kept as ``function.source``.
+
+class BoundedCache:
+    """A mapping that keeps the last :data:`CACHE_SIZE` entries, with ``get(key, build)``."""
+
+    def __init__(self, on_evict=None):
+        self._entries: dict = {}
+        self._on_evict = on_evict
+
+    def get(self, key, build):
+        """The entry of ``key``, made by ``build()`` the first time."""
+        entry = self._entries.get(key)
+        if entry is None:
+            entry = self._entries[key] = build()
+            if len(self._entries) > CACHE_SIZE:
+                old_key = next(iter(self._entries))
+                old = self._entries.pop(old_key)
+                if self._on_evict is not None:
+                    self._on_evict(old_key, old)
+        return entry
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+
+def _forget_source(source: str, function) -> None:
+    linecache.cache.pop(function.__code__.co_filename, None)
+
+
+_by_source = BoundedCache(on_evict=_forget_source)
+
+#: compiled functions by a key of their maker's choice (e.g. the vehicle's digest and ``k_u``)
+kernels = BoundedCache()
+
+
+def compile_function(name: str, arguments: str, body: list[str], namespace: dict):
+    """The function ``def name(arguments): body``, compiled in ``namespace`` (cached by source).
+
+    ``namespace`` must hold only library functions (``cos``, ``check_pitch``): every constant
+    belongs in the source, which is the cache's key. The source is registered with
+    :mod:`linecache` under a file name of its own, so that a traceback through it shows the
+    generated lines, and kept as ``function.source``.
     """
     source = "\n".join([f"def {name}({arguments}):", *("    " + line for line in body)]) + "\n"
-    filename = f"<auh_formation.codegen {name} #{next(_serial)}>"
-    linecache.cache[filename] = (len(source), None, source.splitlines(keepends=True), filename)
-    scope = dict(namespace)
-    exec(compile(source, filename, "exec"), scope)  # noqa: S102 - our own template, literals only
-    function = scope[name]
-    function.source = source
-    return function
+
+    def build():
+        filename = f"<auh_formation.codegen {name} {digest(source)}>"
+        linecache.cache[filename] = (len(source), None, source.splitlines(keepends=True), filename)
+        scope = dict(namespace)
+        exec(compile(source, filename, "exec"), scope)  # noqa: S102 - our own template, literals only
+        function = scope[name]
+        function.source = source
+        return function
+
+    return _by_source.get(source, build)
 
 
 def matrix_vector(A, fold: bool = True):

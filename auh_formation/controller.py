@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import observers as obs
-from .codegen import matrix_vector
+from .codegen import digest, kernels, matrix_vector
 from .errors import ExperienceError, FunnelError, ParameterError
 from .kinematics import body_rate
 from .learning import Experience, WindowAverage, weight_euler_factors, weight_step
@@ -239,7 +239,7 @@ class FormationController:
         q = p.network.q
         self.M = p.M
         self.M_inv = np.linalg.inv(p.M)
-        self._M_times = matrix_vector(self.M)  # M's structural zeros left out (codegen)
+        self._M_digest = digest(self.M.tolist())  # the key of tau = M x compiled, M's zeros left out (D56)
         self.W_hat = np.zeros((6, q))
         self.W_bar = np.zeros((6, q))
         if p.learning == "experience":
@@ -333,7 +333,8 @@ class FormationController:
             d_hat = obs.do_output(estimate[j], z2, l) if nnso else estimate[j] - F_hat[j]
             rows.append((z2, d_hat, -K2 * z2 - chi * z1 + vt2[j] - F_hat[j] - d_hat, alpha))  # v: eq. 32/37
         z2s, d_hats, vs, alphas = zip(*rows)
-        self.tau = np.array(self._M_times(body_rate(y, vs)))  # tau = J1^-1 v = M J^-1 v
+        M_times = kernels.get(("M x", self._M_digest), lambda: matrix_vector(self.M))
+        self.tau = np.array(M_times(body_rate(y, vs)))  # tau = J1^-1 v = M J^-1 v
         self._e1, self._z1, self._z2, self._beta = e1s, z1s, z2s, beta
         self._d_hat, self._F_hat, self._violated = d_hats, F_hat, violated
         self.funnel_violated = True in violated

@@ -13,12 +13,11 @@ which is compiled per vehicle with its constants folded in (:mod:`auh_formation.
 
 from __future__ import annotations
 
-import functools
 import math
 
 import numpy as np
 
-from .codegen import compile_function, linear_combination, product, total
+from .codegen import compile_function, kernels, linear_combination, literal, product, total
 from .kinematics import Smtrx
 
 
@@ -101,10 +100,10 @@ def forces_source(c: tuple[float, ...], k_u: float, fold: bool = True) -> list[s
     def damping(j: int) -> str | None:  # (l + q |x|) x, a zero part left out
         x, linear, quadratic = NU[j], l[j] != 0.0 or not fold, quad[j] != 0.0 or not fold
         if linear and quadratic:
-            return f"({float(l[j])!r} + {float(quad[j])!r} * abs({x})) * {x}"
+            return f"({literal(l[j])} + {literal(quad[j])} * abs({x})) * {x}"
         if quadratic:
-            return f"{float(quad[j])!r} * abs({x}) * {x}"
-        return f"{float(l[j])!r} * {x}" if linear else None
+            return f"{literal(quad[j])} * abs({x}) * {x}"
+        return f"{literal(l[j])} * {x}" if linear else None
 
     def restoring(*terms) -> str | None:
         kept = total(terms)
@@ -125,13 +124,13 @@ def forces_source(c: tuple[float, ...], k_u: float, fold: bool = True) -> list[s
     if k_u != 0.0 or not fold:
         delta = ("cos(u) ** 2 + 1.0", "sin(v) ** 2 + 1.0", "0.1 * w * w + 1.0", "1.0 - cos(p) ** 2",
                  "1.0 - sin(q) ** 2", "0.2 * r * r")
-        scale = "" if fold and k_u == 1.0 else f"{float(k_u)!r} * "  # 1.0 * x is x
+        scale = "" if fold and k_u == 1.0 else f"{literal(k_u)} * "  # 1.0 * x is x
         lines += [f"c{j + 1} = c{j + 1} + {scale}({d})" for j, d in enumerate(delta)]
     return lines
 
 
-@functools.lru_cache(maxsize=64)
-def _compiled_forces(c: tuple[float, ...], k_u: float):
+def compiled_forces(c: tuple[float, ...], k_u: float):
+    """``forces(phi, theta, nu) -> (c1, .., c6)``: :func:`forces_source` compiled for ``c`` and ``k_u``."""
     body = ["u, v, w, p, q, r = nu", "sth, cth, sphi, cphi = sin(theta), cos(theta), sin(phi), cos(phi)",
             *forces_source(c, k_u), "return c1, c2, c3, c4, c5, c6"]
     return compile_function("internal_forces", "phi, theta, nu", body, {"cos": math.cos, "sin": math.sin})
@@ -151,9 +150,11 @@ def internal_forces(c: tuple[float, ...], phi: float, theta: float, nu, k_u: flo
     k_u : float
         Scale of the paper's ``Delta(nu)``; 0 leaves it out.
 
-    Compiled once per vehicle and ``k_u`` (cached), with the vehicle's constants folded in.
+    Compiled once per vehicle and ``k_u`` (cached), with the vehicle's constants folded in;
+    :class:`~auh_formation.plant.PlantModel` keeps a shorter key to the same function.
     """
-    return _compiled_forces(tuple(map(float, c)), float(k_u))(phi, theta, nu)
+    c, k_u = tuple(map(float, c)), float(k_u)
+    return kernels.get(("forces", c, k_u), lambda: compiled_forces(c, k_u))(phi, theta, nu)
 
 
 def paper_disturbance(t: float) -> tuple[float, ...]:

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import hydrodynamics as hd
-from .codegen import compile_function, linear_combination
+from .codegen import compile_function, digest, kernels, linear_combination, literal
 from .errors import ParameterError
 from .kinematics import THETA_LIMIT, J, J_dot, check_pitch
 from .vehicles import VECTOR_FIELDS, Vehicle
@@ -57,7 +57,10 @@ class PlantModel:
         self.M_inv = np.linalg.inv(self.M)
         self._forces = hd.force_constants(self.M, v.D_lin, v.D_quad, v.W, v.B, v.r_g, v.r_b)
         self._M_inv_flat = tuple(self.M_inv.ravel().tolist())
-        self._compiled_rhs, self._compiled_key = None, None
+        self._digest = digest(self._forces, self._M_inv_flat)  # the key of its compiled functions
+        for name in ("uncertainty_gain", "disturbance_gain", "theta_limit"):
+            if not math.isfinite(getattr(self, name)):
+                raise ParameterError(f"{name}: {getattr(self, name)} must be finite")
 
     def disturbance(self, t: float) -> np.ndarray:
         """Applied disturbance ``k_d tau_d(t)`` (body frame, N and N m)."""
@@ -68,23 +71,24 @@ class PlantModel:
         return (0.0,) * 6 if k == 0.0 else tuple(k * d for d in hd.paper_disturbance(t))
 
     def _internal_forces(self, eta, nu) -> tuple[float, ...]:
-        return hd.internal_forces(self._forces, eta[3], eta[4], nu, self.uncertainty_gain)
+        k_u = self.uncertainty_gain
+        forces = kernels.get(("forces", self._digest, k_u), lambda: hd.compiled_forces(self._forces, k_u))
+        return forces(eta[3], eta[4], nu)
 
     def internal_forces(self, eta: np.ndarray, nu: np.ndarray) -> np.ndarray:
         """``C(nu) nu + D(nu) nu + k_u Delta(nu) + g(eta)`` (body frame)."""
         return np.array(self._internal_forces(np.asarray(eta, float).tolist(), np.asarray(nu, float).tolist()))
 
-    @property
-    def _rhs(self):
-        """``rhs(eta, nu, loads) -> [eta_dot, nu_dot]`` (12 floats), compiled for this vehicle.
+    def _rhs_function(self):
+        """``rhs(eta, nu, loads) -> [eta_dot, nu_dot]`` (12 floats), compiled for this vehicle (D56).
 
-        Compiled again if ``uncertainty_gain`` or ``theta_limit`` changed since (they are
-        written into it as literals); the vehicle's constants are those of construction.
+        Looked up by the vehicle's digest, ``uncertainty_gain`` and ``theta_limit`` (both are
+        written into it as literals, so a changed value finds another function); the model
+        itself holds only data.
         """
-        key = (self.uncertainty_gain, self.theta_limit)
-        if self._compiled_key != key:
-            self._compiled_rhs, self._compiled_key = compile_rhs(self._forces, self._M_inv_flat, *key), key
-        return self._compiled_rhs
+        k_u, limit = self.uncertainty_gain, self.theta_limit
+        return kernels.get(("plant rhs", self._digest, k_u, limit),
+                           lambda: compile_rhs(self._forces, self._M_inv_flat, k_u, limit))
 
     def _loads(self, t: float, tau) -> tuple[float, ...]:
         """``tau + k_d tau_d(t)`` as floats."""
@@ -98,7 +102,7 @@ class PlantModel:
     def rhs(self, t: float, x: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """State derivative ``[eta_dot, nu_dot]`` for the applied load ``tau`` (+ tau_ext)."""
         x = np.asarray(x, float).tolist()
-        return np.array(self._rhs(x[:6], x[6:], self._loads(t, np.asarray(tau, float).tolist())))
+        return np.array(self._rhs_function()(x[:6], x[6:], self._loads(t, np.asarray(tau, float).tolist())))
 
     def lumped_uncertainty(self, eta: np.ndarray, nu: np.ndarray) -> np.ndarray:
         """``F`` of paper eq. 3 in the earth frame (m/s^2, rad/s^2)."""
@@ -118,7 +122,7 @@ class PlantModel:
         sixth = dt / 6.0
         tau = np.asarray(tau, float).tolist()
         x1, x2, x3, x4, x5, x6, x7, x8, x9, x10, x11, x12 = np.asarray(x, float).tolist()
-        rhs, loads = self._rhs, self._loads
+        rhs, loads = self._rhs_function(), self._loads
         # The stages are written out on 12 named floats: a comprehension per stage would cost
         # as much as a right-hand side. The two mid-point stages share one disturbance.
         for k in range(substeps):
@@ -153,22 +157,24 @@ class PlantModel:
         return np.array(xs)
 
 
-def rhs_source(forces: tuple[float, ...], M_inv_flat: tuple[float, ...], k_u: float, fold: bool = True) -> list[str]:
+def rhs_source(forces: tuple[float, ...], M_inv_flat: tuple[float, ...], k_u: float, theta_limit: float,
+               fold: bool = True) -> list[str]:
     """Body of ``rhs(eta, nu, loads)``: ``[eta_dot, nu_dot]`` for the applied ``loads = tau + k_d tau_d(t)``.
 
     ``eta_dot = J(eta) nu`` (the entries of :func:`~auh_formation.kinematics.J`, Fossen 2021,
     eq. 2.53) and ``nu_dot = M^-1 (loads - forces)`` with the forces of
     :func:`~auh_formation.hydrodynamics.forces_source`, written out on plain floats (the sums of
     a row-by-row product, in order): on 6-vectors several times faster than numpy calls,
-    comprehensions or helper calls, and this runs four times per RK4 step. ``M^-1`` and the
-    force constants are literals; with ``fold`` the products by their zeros are left out.
+    comprehensions or helper calls, and this runs four times per RK4 step. ``M^-1``, the
+    force constants and the pitch limit ``theta_limit`` (rad) are literals; with ``fold`` the
+    products by zero constants are left out.
     """
     f = ("f1", "f2", "f3", "f4", "f5", "f6")
     return [
         "l1, l2, l3, l4, l5, l6 = loads",
         "u, v, w, p, q, r = nu",
         "phi, theta, psi = eta[3], eta[4], eta[5]",
-        "check_pitch(theta, theta_limit)",
+        f"check_pitch(theta, {literal(theta_limit)})",
         "cphi, sphi = cos(phi), sin(phi)",
         "cth, sth, tth = cos(theta), sin(theta), tan(theta)",
         "cpsi, spsi = cos(psi), sin(psi)",
@@ -185,9 +191,9 @@ def rhs_source(forces: tuple[float, ...], M_inv_flat: tuple[float, ...], k_u: fl
 
 def compile_rhs(forces, M_inv_flat, k_u: float, theta_limit: float, fold: bool = True):
     """:func:`rhs_source` compiled: ``rhs(eta, nu, loads)``, raising at the pitch limit ``theta_limit``."""
-    namespace = {"cos": math.cos, "sin": math.sin, "tan": math.tan, "check_pitch": check_pitch,
-                 "theta_limit": theta_limit}
-    return compile_function("plant_rhs", "eta, nu, loads", rhs_source(forces, M_inv_flat, k_u, fold), namespace)
+    namespace = {"cos": math.cos, "sin": math.sin, "tan": math.tan, "check_pitch": check_pitch}
+    return compile_function("plant_rhs", "eta, nu, loads", rhs_source(forces, M_inv_flat, k_u, theta_limit, fold),
+                            namespace)
 
 
 def plant_from_parameters(p) -> tuple[PlantModel, np.ndarray, int]:

@@ -6,6 +6,9 @@ old one bit for bit. Trajectories are the closed loop of the paper's controller,
 states, loads and velocities have realistic sizes.
 """
 
+import linecache
+import math
+
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
@@ -71,6 +74,8 @@ def test_plant_open_loop_trajectory_equals_the_previous_formulation():
 # -- the plant's right-hand side compiled per vehicle (auh_formation.codegen) ----------
 from auh_formation import hydrodynamics as hd  # noqa: E402
 from auh_formation.plant import compile_rhs  # noqa: E402
+from auh_formation.errors import ParameterError  # noqa: E402
+from auh_formation.kinematics import PitchSingularityError  # noqa: E402
 from auh_formation.vehicles import Vehicle  # noqa: E402
 
 
@@ -84,7 +89,7 @@ def dense_vehicle(zeros: bool) -> Vehicle:
 
 
 @pytest.mark.parametrize("vehicle_name, k_u", [
-    ("paper_disc", 1.0), ("paper_disc", 0.0), ("paper_disc", 2.5), ("bluerov2_heavy", 1.0),
+    ("paper_disc", 1.0), ("paper_disc", 0.0), ("paper_disc", 2.5), ("paper_disc", -0.5), ("bluerov2_heavy", 1.0),
     ("dense", 1.0), ("dense with zero damping", 0.0), ("dense with zero damping", 0.7),
 ])
 def test_folding_the_constants_keeps_every_bit(vehicle_name, k_u):
@@ -104,7 +109,7 @@ def test_folding_the_constants_keeps_every_bit(vehicle_name, k_u):
 def test_the_paper_vehicle_compiles_without_products_by_zero():
     """Its M has 10 non-zero entries of 36 and W = B: the folded right-hand side multiplies by none of the zeros."""
     plant = PlantModel(vehicle())
-    source = plant._rhs.source
+    source = plant._rhs_function().source
     assert " 0.0 *" not in source and "-0.0 *" not in source
     full = compile_rhs(plant._forces, plant._M_inv_flat, 1.0, plant.theta_limit, fold=False).source
     zeros = plant._forces[:36].count(0.0) + plant._M_inv_flat.count(0.0)
@@ -127,16 +132,73 @@ def test_compiled_forces_equal_the_matrix_form():
         assert_allclose(hd.internal_forces(c, phi, theta, nu.tolist(), 0.0), expected, rtol=1e-12, atol=1e-9)
 
 
-def test_a_changed_uncertainty_gain_or_pitch_limit_recompiles():
+def test_a_changed_uncertainty_gain_or_pitch_limit_finds_its_own_function():
     x = np.r_[0.0, 0.0, 0.0, 0.1, 0.4, 0.3, 1.5, 0.3, -0.2, 0.05, 0.02, 0.2]
     tau = np.array([100.0, -20.0, 5.0, 1.0, -2.0, 3.0])
     plant = PlantModel(vehicle(), uncertainty_gain=0.0)
     plant.step(0.0, x, tau, H)
     plant.uncertainty_gain = 2.0
     assert_array_equal(plant.step(0.0, x, tau, H), PlantModel(vehicle(), uncertainty_gain=2.0).step(0.0, x, tau, H))
-    plant.theta_limit = 0.3
-    with pytest.raises(Exception, match="pitch angle"):
-        plant.step(0.0, x, tau, H)
+    plant.rhs(0.0, x, tau)
+    plant.theta_limit = 0.3  # rhs checks the pitch only inside the compiled function
+    with pytest.raises(PitchSingularityError, match="limit"):
+        plant.rhs(0.0, x, tau)
+
+
+def test_the_model_holds_data_only_and_its_fmu_state_round_trips():
+    """The compiled functions live in a cache, not in the model: a state serialised before the first
+    step restores after it (and back), and a deep copy or pickle of the model works."""
+    import copy
+    import pickle
+
+    from auh_formation.fmi_ports import PortMap, deserialize, serialize
+
+    class Holder:
+        def __init__(self, model):
+            self.vars, self.model = {}, model
+
+    x = np.r_[0.0, 0.0, 0.0, 0.1, 0.2, 0.3, 1.5, 0.3, -0.2, 0.05, 0.02, 0.2]
+    tau = np.array([100.0, -20.0, 5.0, 1.0, -2.0, 3.0])
+    fresh = PortMap(Holder(PlantModel(vehicle())))
+    before = serialize(fresh.get_state(["model"]))
+    stepped = Holder(PlantModel(vehicle(), uncertainty_gain=2.0))
+    stepped.model.step(0.0, x, tau, H)
+    ports = PortMap(stepped)
+    ports.set_state(deserialize(before).into(ports.get_state(["model"])))
+    assert stepped.model.uncertainty_gain == 1.0
+    assert_array_equal(stepped.model.step(0.0, x, tau, H), PlantModel(vehicle()).step(0.0, x, tau, H))
+    fresh.set_state(deserialize(serialize(ports.get_state(["model"]))).into(fresh.get_state(["model"])))
+    for clone in (copy.deepcopy(stepped.model), pickle.loads(pickle.dumps(stepped.model)), fresh.slave.model):
+        assert_array_equal(clone.step(0.0, x, tau, H), stepped.model.step(0.0, x, tau, H))
+
+
+def test_non_finite_constants_are_refused_with_the_field_named():
+    with pytest.raises(ParameterError, match="uncertainty_gain: inf must be finite"):
+        PlantModel(vehicle(), uncertainty_gain=math.inf)
+    with pytest.raises(ValueError, match="not finite"):
+        compile_rhs((math.nan,) * 52, (1.0,) * 36, 1.0, 1.5)
+
+
+def test_compiled_matrix_vector_against_numpy():
+    from auh_formation.codegen import matrix_vector
+
+    rng = np.random.default_rng(5)
+    A = rng.normal(size=(6, 6)) * (rng.random((6, 6)) < 0.5)
+    A[2] = 0.0  # a row of zeros gives 0.0
+    for _ in range(20):
+        x = rng.normal(size=6)
+        assert_allclose(matrix_vector(A)(x.tolist()), A @ x, rtol=1e-14, atol=1e-14)
+    assert matrix_vector(A)([1.0] * 6)[2] == 0.0
+
+
+def test_the_caches_stay_bounded():
+    from auh_formation import codegen
+
+    for k in range(codegen.CACHE_SIZE + 20):
+        codegen.matrix_vector([[1.0, float(k)], [0.0, 2.0]])
+    assert len(codegen._by_source) == codegen.CACHE_SIZE
+    names = [n for n in linecache.cache if n.startswith("<auh_formation.codegen matrix_vector")]
+    assert len(names) <= codegen.CACHE_SIZE
 
 
 # -- the controller: per-DOF floats, regrouped Euler weight step (rounding changes) ----

@@ -20,6 +20,7 @@ from __future__ import annotations
 import hashlib
 import linecache
 import math
+import re
 
 #: entries kept in each cache; the oldest goes first (a campaign worker builds many models)
 CACHE_SIZE = 256
@@ -126,3 +127,37 @@ def matrix_vector(A, fold: bool = True):
     body = [f"{', '.join(names)}, = x",
             "return (" + " ".join(f"{linear_combination(row, names, fold)}," for row in rows) + ")"]
     return compile_function("matrix_vector", "x", body, {})
+
+
+_NAME = re.compile(r"(?<![\w.])[A-Za-z_]\w*")
+
+
+def render(expression: str, names: dict) -> str:
+    """``expression`` with each name in ``names`` replaced by its value (a string, or a float
+    written as an exact literal, negative ones in parentheses so that ``-x`` and ``x**3`` keep
+    their meaning). Names not in ``names`` (functions such as ``abs``) stay.
+
+    ``render("x2_hat + L1 * (y - x1_hat)", {"x2_hat": "x2[0]", "L1": 15.0, ...})`` is
+    ``"x2[0] + 15.0 * (y[0] - x1[0])"``: one equation, written once, compiled per DOF.
+    """
+    def value(match):
+        name = match.group()
+        if name not in names:
+            return name
+        v = names[name]
+        if isinstance(v, str):
+            return v
+        text = literal(v)
+        return f"({text})" if text.startswith("-") else text
+
+    return _NAME.sub(value, expression)
+
+
+def expression_function(name: str, arguments: str, expressions, doc: str):
+    """``def name(arguments): return (expressions)``, compiled: the equations in ``expressions``
+    (strings over the ``arguments``) evaluated as written, on floats or numpy arrays alike."""
+    returned = ", ".join(expressions) + ("," if len(expressions) == 1 else "")
+    function = compile_function(name, arguments, [f"return {returned}" if len(expressions) > 1
+                                                  else f"return {expressions[0]}"], {})
+    function.__doc__ = doc
+    return function

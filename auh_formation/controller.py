@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import observers as obs
-from .codegen import digest, kernels, matrix_vector
+from .codegen import compile_function, digest, kernels, matrix_vector, render
 from .errors import ExperienceError, FunnelError, ParameterError
 from .kinematics import body_rate
 from .learning import Experience, WindowAverage, weight_euler_factors, weight_step
@@ -194,18 +194,69 @@ def _sig_exponents(s3: float) -> np.ndarray:
     return out
 
 
-def _alpha_observer_rates(vt1, vt2, alpha, s1: float, s2: float, s3: float):
-    """:func:`~auh_formation.observers.alpha_observer_rhs` (eq. 26) on lists of floats.
+def _alpha_observer_kernels(n: int, s1: float, s2: float):
+    """:data:`~auh_formation.observers.ALPHA_OBSERVER` (eq. 26) on lists of ``n`` floats, its gains as literals.
 
-    The same operations per DOF, with the two ``sig`` powers of all six DOFs in one numpy
-    call: numpy's SIMD ``pow`` may differ from ``math``'s in the last bit, and this
-    observer's ``|m|^(1 - 2/s3)`` amplifies such differences.
+    Two compiled halves around one numpy call for the two ``sig`` powers of all DOFs (numpy's
+    SIMD ``pow`` may differ from ``math``'s in the last bit, and this observer's ``|m|^(1 - 2/s3)``
+    amplifies such differences): ``split(vt1, alpha) -> (m, |m| twice)`` and
+    ``euler(dt, vt1, vt2, m, powers) -> (vt1, vt2)`` one explicit-Euler step later.
     """
-    m = [a - al for a, al in zip(vt1, alpha)]
-    am = [abs(x) for x in m]
-    powers = np.power(am + am, _sig_exponents(s3)).tolist()
-    return ([b - s1 * math.copysign(pw, x) for b, pw, x in zip(vt2, powers, m)],
-            [-s2 * math.copysign(pw, x) for pw, x in zip(powers[6:], m)])
+    split = [f"m{j} = vt1[{j}] - alpha[{j}]" for j in range(n)]
+    absolutes = ", ".join(f"abs(m{j})" for j in range(n))
+    split.append("return [" + ", ".join(f"m{j}" for j in range(n)) + f"], [{absolutes}, {absolutes}]")
+    euler = []
+    for j in range(n):
+        names = {"s1": s1, "s2": s2, "vt2": f"vt2[{j}]", "m": f"m[{j}]", "p1": f"powers[{j}]", "p2": f"powers[{n + j}]"}
+        euler += [f"a{j} = vt1[{j}] + dt * ({render(obs.ALPHA_OBSERVER[0], names)})",
+                  f"b{j} = vt2[{j}] + dt * ({render(obs.ALPHA_OBSERVER[1], names)})"]
+    euler.append("return [" + ", ".join(f"a{j}" for j in range(n)) + "], [" + ", ".join(f"b{j}" for j in range(n)) + "]")
+    return (compile_function("alpha_split", "vt1, alpha", split, {}),
+            compile_function("alpha_euler", "dt, vt1, vt2, m, powers", euler, {"copysign": math.copysign}))
+
+
+#: the control law per DOF (steps 2-5), in order: eq. 24, the virtual-control error, the disturbance
+#: estimate (eq. 29 with the DO; the ESO's ``x3_hat - F_hat`` otherwise) and eq. 32/37
+LAW = (
+    ("alpha", "eta_r_dot + (-K1 * z1 + theta * e1_used) / chi"),
+    ("z2", "x2_hat - alpha"),
+    ("d_hat", None),  # obs.DO_OUTPUT or ESO_ESTIMATE
+    ("v", "-K2 * z2 - chi * z1 + vt2 - F_hat - d_hat"),
+)
+ESO_ESTIMATE = "x3_hat - F_hat"
+
+
+def _law_kernel(dof, nnso: bool):
+    """Steps 2-5 for every DOF, compiled with the gains of ``dof`` (rows ``(eta_star, K1, K2, L1, L2, l)``)
+    as literals: ``law(z1, chi, theta, e1_used, eta_r_dot, x2_hat, vt2, estimate, F_hat) -> (z2, d_hat, v, alpha)``."""
+    body = []
+    for j, (_, K1, K2, _, _, l) in enumerate(dof):
+        names = {"K1": K1, "K2": K2, "l": l, "xi": f"estimate[{j}]", "x3_hat": f"estimate[{j}]"}
+        names.update({n: f"{n}[{j}]" for n in ("z1", "chi", "theta", "e1_used", "eta_r_dot", "x2_hat", "vt2", "F_hat")})
+        for name, expression in LAW:
+            expression = expression or (obs.DO_OUTPUT if nnso else ESO_ESTIMATE)
+            body.append(f"{name}{j} = {render(expression, names)}")
+            names[name] = f"{name}{j}"
+    body.append("return " + ", ".join("(" + "".join(f"{n}{j}, " for j in range(len(dof))) + ")"
+                                      for n in ("z2", "d_hat", "v", "alpha")))
+    return compile_function("control_law", "z1, chi, theta, e1_used, eta_r_dot, x2_hat, vt2, estimate, F_hat", body, {})
+
+
+def _observer_kernel(dof, nnso: bool, w0: float):
+    """Step 6's explicit Euler step of the state observer and the DO (or the ESO) for every DOF, compiled
+    with the gains as literals: ``advance(h, x1, x2, estimate, y, v, d_hat, F_hat, vt2, z2)`` returns the
+    new ``(x1_hat, x2_hat, xi or x3_hat)``."""
+    body = []
+    for j, (_, _, _, L1, L2, l) in enumerate(dof):
+        names = {"L1": L1, "L2": L2, "l": l, "w0": w0, "x1_hat": f"x1[{j}]", "x2_hat": f"x2[{j}]",
+                 "xi": f"estimate[{j}]", "x3_hat": f"estimate[{j}]"}
+        names.update({n: f"{n}[{j}]" for n in ("y", "v", "d_hat", "F_hat", "vt2", "z2")})
+        rates = (*obs.NNSO, obs.DO_RHS) if nnso else obs.ESO
+        for state, old, rate in zip(("x1n", "x2n", "en"), ("x1_hat", "x2_hat", "xi" if nnso else "x3_hat"), rates):
+            body.append(f"{state}{j} = {names[old]} + h * ({render(rate, names)})")
+    body.append("return " + ", ".join("[" + ", ".join(f"{n}{j}" for j in range(len(dof))) + "]"
+                                      for n in ("x1n", "x2n", "en")))
+    return compile_function("advance_observers", "h, x1, x2, estimate, y, v, d_hat, F_hat, vt2, z2", body, {})
 
 
 def _positive(name: str, value: np.ndarray) -> None:
@@ -256,6 +307,8 @@ class FormationController:
         # dominates on 6 elements); the (6, q) weight maths stays in numpy, in preallocated
         # buffers. The states and diagnostics are lists; the properties below give arrays.
         self._dof = list(zip(*(getattr(p, name).tolist() for name in ("eta_star", "K1", "K2", "L1", "L2", "l"))))
+        # the key of the per-DOF law and observers compiled with these gains (D57)
+        self._kernel_key = digest(self._dof, p.observer, p.eso_bandwidth, p.s1, p.s2)
         self._x1, self._x2, self._x3 = [0.0] * 6, p.x2_hat0.tolist(), [0.0] * 6
         self._vt1, self._vt2, self._xi = [0.0] * 6, [0.0] * 6, [0.0] * 6
         self.violations = 0
@@ -325,14 +378,8 @@ class FormationController:
         estimate = self._xi if nnso else self._x3  # DO state xi (eq. 29) or ESO state x3_hat
         e1s = [yj - (dj + d[0]) for yj, dj, d in zip(y, eta_d, self._dof)]
         z1s, chis, thetas, e1_used, violated = transform(e1s, beta, beta_dot, p.ratio_limit)
-        rows = []
-        for j, (_, K1, K2, _, _, l) in enumerate(self._dof):
-            z1, chi = z1s[j], chis[j]
-            alpha = eta_d_dot[j] + (-K1 * z1 + thetas[j] * e1_used[j]) / chi  # eq. 24
-            z2 = x2_hat[j] - alpha
-            d_hat = obs.do_output(estimate[j], z2, l) if nnso else estimate[j] - F_hat[j]
-            rows.append((z2, d_hat, -K2 * z2 - chi * z1 + vt2[j] - F_hat[j] - d_hat, alpha))  # v: eq. 32/37
-        z2s, d_hats, vs, alphas = zip(*rows)
+        law = kernels.get(("control law", self._kernel_key), lambda: _law_kernel(self._dof, nnso))
+        z2s, d_hats, vs, alphas = law(z1s, chis, thetas, e1_used, eta_d_dot, x2_hat, vt2, estimate, F_hat)
         M_times = kernels.get(("M x", self._M_digest), lambda: matrix_vector(self.M))
         self.tau = np.array(M_times(body_rate(y, vs)))  # tau = J1^-1 v = M J^-1 v
         self._e1, self._z1, self._z2, self._beta = e1s, z1s, z2s, beta
@@ -363,29 +410,20 @@ class FormationController:
     def _advance_observers(self, h: float, y: list[float]) -> None:
         """Step 6: explicit Euler over ``h`` of the state, disturbance and ``alpha_dot`` observers."""
         p = self.params
-        v, z2, F_hat, d_hat, vt2, alpha = self._v, self._z2, self._F_hat, self._d_hat, self._vt2, self._alpha
-        x1, x2, xi, x3 = self._x1, self._x2, self._xi, self._x3
-        nnso, w0, s1, s2, s3, n = p.observer == "nnso", p.eso_bandwidth, p.s1, p.s2, p.s3, p.alpha_substeps
-        dt = h / n
-        new = []  # per DOF: x1_hat, x2_hat, xi or x3_hat at t + h
-        for j, (_, _, _, L1, L2, l) in enumerate(self._dof):
-            if nnso:
-                dx1, dx2 = obs.nnso_rhs(x1[j], x2[j], y[j], v[j], d_hat[j], F_hat[j], L1, L2)
-                estimate = xi[j] + h * obs.do_rhs(xi[j], v[j], vt2[j], F_hat[j], z2[j], l)
-            else:
-                dx1, dx2, dx3 = obs.eso_rhs(x1[j], x2[j], x3[j], y[j], v[j], w0)
-                estimate = x3[j] + h * dx3
-            new.append((x1[j] + h * dx1, x2[j] + h * dx2, estimate))
-        self._x1, self._x2, estimates = (list(c) for c in zip(*new))
+        nnso, vt2, alpha = p.observer == "nnso", self._vt2, self._alpha
+        advance = kernels.get(("observers", self._kernel_key),
+                              lambda: _observer_kernel(self._dof, nnso, p.eso_bandwidth))
+        self._x1, self._x2, estimates = advance(h, self._x1, self._x2, self._xi if nnso else self._x3, y, self._v,
+                                                self._d_hat, self._F_hat, vt2, self._z2)
         if nnso:
             self._xi = estimates
         else:
             self._x3 = estimates
-        vt1 = self._vt1
-        for _ in range(n):
-            d1, d2 = _alpha_observer_rates(vt1, vt2, alpha, s1, s2, s3)
-            vt1 = [a + dt * r for a, r in zip(vt1, d1)]
-            vt2 = [b + dt * r for b, r in zip(vt2, d2)]
+        split, euler = kernels.get(("alpha observer", self._kernel_key), lambda: _alpha_observer_kernels(6, p.s1, p.s2))
+        exponents, dt, vt1 = _sig_exponents(p.s3), h / p.alpha_substeps, self._vt1
+        for _ in range(p.alpha_substeps):
+            m, am = split(vt1, alpha)
+            vt1, vt2 = euler(dt, vt1, vt2, m, np.power(am, exponents).tolist())
         self._vt1, self._vt2 = vt1, vt2
 
     def _update_weights(self, h: float, signal: list[float], neighbour_sum, degree: float) -> None:

@@ -20,17 +20,36 @@ from __future__ import annotations
 
 import numpy as np
 
+from .codegen import compile_function, expression_function
 
-def nnso_rhs(x1_hat, x2_hat, y, v, d_hat, F_hat, L1, L2):
-    """NN-based Luenberger observer (eq. 17): ``(x1_hat_dot, x2_hat_dot)``."""
-    innovation = y - x1_hat
-    return x2_hat + L1 * innovation, v + d_hat + F_hat + L2 * innovation
+# Each equation is written once, as an expression over the names of its arguments. The
+# functions below evaluate them as written, on floats or arrays; the controller compiles the
+# same expressions per DOF with its gains as literals (codegen.render, docs/deviations.md D57).
+
+#: eq. 17: ``(x1_hat_dot, x2_hat_dot)``; the innovation ``y - x1_hat`` written in place (the same float)
+NNSO = ("x2_hat + L1 * (y - x1_hat)", "v + d_hat + F_hat + L2 * (y - x1_hat)")
+#: the ESO baseline: ``(x1_hat_dot, x2_hat_dot, x3_hat_dot)``
+ESO = ("x2_hat + 3.0 * w0 * (y - x1_hat)", "x3_hat + v + 3.0 * w0 * w0 * (y - x1_hat)", "w0**3 * (y - x1_hat)")
+#: eq. 29 with ``p(z2) = l z2``: ``xi_dot``
+DO_RHS = "-l * xi - l * (v - vt2 + F_hat + l * z2)"
+#: eq. 29: ``d_hat``
+DO_OUTPUT = "xi + l * z2"
+
+nnso_rhs = expression_function("nnso_rhs", "x1_hat, x2_hat, y, v, d_hat, F_hat, L1, L2", NNSO,
+                               "NN-based Luenberger observer (eq. 17): ``(x1_hat_dot, x2_hat_dot)``.")
+eso_rhs = expression_function("eso_rhs", "x1_hat, x2_hat, x3_hat, y, v, w0", ESO,
+                              "Linear ESO with bandwidth ``w0`` (1/s): ``(x1_hat_dot, x2_hat_dot, x3_hat_dot)``.")
+do_rhs = expression_function("do_rhs", "xi, v, vt2, F_hat, z2, l", (DO_RHS,),
+                             "Disturbance observer state derivative ``xi_dot`` (eq. 29, ``p(z2) = l z2``).")
+do_output = expression_function("do_output", "xi, z2, l", (DO_OUTPUT,), "Disturbance estimate ``d_hat = xi + l z2`` (eq. 29).")
 
 
-def eso_rhs(x1_hat, x2_hat, x3_hat, y, v, w0):
-    """Linear ESO with bandwidth ``w0`` (1/s): ``(x1_hat_dot, x2_hat_dot, x3_hat_dot)``."""
-    innovation = y - x1_hat
-    return x2_hat + 3.0 * w0 * innovation, x3_hat + v + 3.0 * w0 * w0 * innovation, w0**3 * innovation
+#: eq. 26: ``(vt1_dot, vt2_dot)`` with ``m = vt1 - alpha``, ``p1 = |m|^(1 - 1/s3)`` and ``p2 = |m|^(1 - 2/s3)``
+#: (``copysign(p, m)`` is ``sig^a(m)``)
+ALPHA_OBSERVER = ("vt2 - s1 * copysign(p1, m)", "-s2 * copysign(p2, m)")
+
+_alpha_rates = compile_function("alpha_rates", "vt2, m, p1, p2, s1, s2", [f"return {', '.join(ALPHA_OBSERVER)}"],
+                                {"copysign": np.copysign})
 
 
 def sig(m, a):
@@ -41,14 +60,4 @@ def sig(m, a):
 def alpha_observer_rhs(vt1, vt2, alpha, s1, s2, s3):
     """Nonlinear observer of ``alpha_dot`` (eq. 26): ``(vt1_dot, vt2_dot)``."""
     m = vt1 - alpha
-    return vt2 - s1 * sig(m, 1.0 - 1.0 / s3), -s2 * sig(m, 1.0 - 2.0 / s3)
-
-
-def do_rhs(xi, v, vt2, F_hat, z2, l):
-    """Disturbance observer state derivative ``xi_dot`` (eq. 29, ``p(z2) = l z2``)."""
-    return -l * xi - l * (v - vt2 + F_hat + l * z2)
-
-
-def do_output(xi, z2, l):
-    """Disturbance estimate ``d_hat = xi + l z2`` (eq. 29)."""
-    return xi + l * z2
+    return _alpha_rates(vt2, m, np.abs(m) ** (1.0 - 1.0 / s3), np.abs(m) ** (1.0 - 2.0 / s3), s1, s2)

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .codegen import compile_function, kernels, render
 from .errors import ParameterError
 
 
@@ -134,19 +135,48 @@ class Transformed:
     violated: np.ndarray  # |e1| >= beta
 
 
+#: eq. 16 and 21 per DOF, in order: each name is set from the ones before (``ratio_limit`` < 1
+#: saturates ``e1 / beta`` outside the funnel; ``chi = beta / (beta^2 - e1^2)``)
+TRANSFORM = (
+    ("ratio", "e1 / beta"),
+    ("r", "min(max(ratio, -ratio_limit), ratio_limit)"),
+    ("chi", "1.0 / (beta * (1.0 - r * r))"),
+    ("theta", "(beta_dot / beta) * chi"),
+    ("e1_used", "r * beta"),
+    ("violated", "abs(ratio) >= 1.0"),
+)
+
+
+def transform_source(dof: int, names: dict) -> list[str]:
+    """Lines computing :data:`TRANSFORM` for DOF ``dof`` with ``names`` for ``e1``, ``beta``,
+    ``beta_dot`` and ``ratio_limit`` (strings or floats, :func:`~auh_formation.codegen.render`);
+    the results are ``ratio{dof}``, ``r{dof}``, ``chi{dof}``, ... ."""
+    names = dict(names)
+    lines = []
+    for name, expression in TRANSFORM:
+        lines.append(f"{name}{dof} = {render(expression, names)}")
+        names[name] = f"{name}{dof}"
+    return lines
+
+
+def _compiled_transform(n: int):
+    body = [line for j in range(n) for line in transform_source(
+        j, {"e1": f"e1[{j}]", "beta": f"beta[{j}]", "beta_dot": f"beta_dot[{j}]"})]
+    columns = ("r", "chi", "theta", "e1_used", "violated")
+    body.append("return " + ", ".join("(" + "".join(f"{name}{j}, " for j in range(n)) + ")" for name in columns))
+    return compile_function("transform", "e1, beta, beta_dot, ratio_limit", body, {})
+
+
 def transform(e1: list[float], beta: list[float], beta_dot: list[float], ratio_limit: float):
     """:func:`error_transform` on floats: ``(z1, chi, theta, e1_used, violated)``, each a sequence of floats.
 
-    Plain floats per DOF (numpy's per-call cost dominates on 6 elements), except one
-    ``np.arctanh`` (numpy's SIMD ``atanh`` may differ from ``math.atanh`` in the last bit).
+    :data:`TRANSFORM` compiled for ``len(e1)`` DOFs (plain floats: numpy's per-call cost
+    dominates on 6 elements), then one ``np.arctanh`` (numpy's SIMD ``atanh`` may differ from
+    ``math.atanh`` in the last bit).
     """
-    rows = []
-    for e, b, bd in zip(e1, beta, beta_dot):
-        ratio = e / b
-        r = min(max(ratio, -ratio_limit), ratio_limit)
-        chi = 1.0 / (b * (1.0 - r * r))  # = beta / (beta^2 - e1^2)
-        rows.append((r, chi, (bd / b) * chi, r * b, abs(ratio) >= 1.0))
-    r, chi, theta, e1_used, violated = zip(*rows)
+    n = len(e1)
+    r, chi, theta, e1_used, violated = kernels.get(("transform", n), lambda: _compiled_transform(n))(
+        e1, beta, beta_dot, ratio_limit)
     return np.arctanh(r).tolist(), chi, theta, e1_used, violated
 
 

@@ -279,3 +279,77 @@ def test_weight_step_is_the_euler_step_of_the_weight_rate(degree):
     got = weight_step(W.copy(), h, S, z2.tolist(), (h * Gamma).tolist(), weight_euler_factors(h, Gamma, leak, gamma, degree),
                       nbr, degree, np.empty((6, 50)))
     assert_close_to(got, expected, f"degree {degree}")
+
+
+# -- the controller's per-DOF equations compiled with its gains (D57) ------------------
+from auh_formation import observers as obs  # noqa: E402
+from auh_formation.codegen import render  # noqa: E402
+from auh_formation.controller import _alpha_observer_kernels, _law_kernel, _observer_kernel  # noqa: E402
+
+
+@pytest.mark.parametrize("expression, names, expected", [
+    ("x2_hat + L1 * (y - x1_hat)", {"x2_hat": "x2[0]", "L1": 15.0, "y": "y[0]", "x1_hat": "x1[0]"},
+     "x2[0] + 15.0 * (y[0] - x1[0])"),
+    ("-l * xi - l * z2", {"l": -5.0, "xi": "z2", "z2": "w"}, "-(-5.0) * z2 - (-5.0) * w"),  # one pass, signs kept
+    ("w0**3 * abs(r) + math.cos(r)", {"w0": -2.0, "r": "r1", "cos": "x"}, "(-2.0)**3 * abs(r1) + math.cos(r1)"),
+    ("1e-05 * e1 + e1_used", {"e1": "a[0]"}, "1e-05 * a[0] + e1_used"),
+])
+def test_render_substitutes_whole_names_once(expression, names, expected):
+    assert render(expression, names) == expected
+    values = {"x2": [1.0], "y": [2.0], "x1": [0.5], "z2": 3.0, "w": 4.0, "r1": -0.3, "a": [7.0], "e1_used": 1.0}
+    original = {"x2_hat": 1.0, "L1": 15.0, "y": 2.0, "x1_hat": 0.5, "l": -5.0, "xi": 3.0, "z2": 4.0, "w0": -2.0,
+                "r": -0.3, "e1": 7.0, "e1_used": 1.0, "math": math}
+    assert eval(render(expression, names), {"math": math}, values) == eval(expression, {}, original)
+
+
+def random_dof(rng):
+    return [tuple(rng.uniform(0.5, 20.0, 6)) for _ in range(6)]
+
+
+@pytest.mark.parametrize("nnso", [True, False])
+def test_compiled_observer_step_equals_the_observer_equations(nnso):
+    rng = np.random.default_rng(8 + nnso)
+    dof, w0, h = random_dof(rng), 3.7, 0.01
+    advance = _observer_kernel(dof, nnso, w0)
+    L1, L2, l = (np.array([d[k] for d in dof]) for k in (3, 4, 5))
+    for _ in range(50):
+        x1, x2, est, y, v, d_hat, F_hat, vt2, z2 = rng.normal(size=(9, 6)) * rng.choice([0.01, 1.0, 30.0], size=(9, 1))
+        got = advance(h, *(a.tolist() for a in (x1, x2, est, y, v, d_hat, F_hat, vt2, z2)))
+        if nnso:
+            dx1, dx2 = obs.nnso_rhs(x1, x2, y, v, d_hat, F_hat, L1, L2)
+            dest = obs.do_rhs(est, v, vt2, F_hat, z2, l)
+        else:
+            dx1, dx2, dest = obs.eso_rhs(x1, x2, est, y, v, w0)
+        for new, old, rate in zip(got, (x1, x2, est), (dx1, dx2, dest)):
+            assert_array_equal(new, old + h * rate)
+
+
+@pytest.mark.parametrize("nnso", [True, False])
+def test_compiled_control_law_equals_eq_24_and_32(nnso):
+    rng = np.random.default_rng(3 + nnso)
+    dof = random_dof(rng)
+    K1, K2, l = (np.array([d[k] for d in dof]) for k in (1, 2, 5))
+    law = _law_kernel(dof, nnso)
+    for _ in range(50):
+        z1, theta, e1_used, eta_r_dot, x2_hat, vt2, est, F_hat = rng.normal(size=(8, 6))
+        chi = rng.uniform(0.2, 5.0, 6)
+        z2, d_hat, v, alpha = law(*(a.tolist() for a in (z1, chi, theta, e1_used, eta_r_dot, x2_hat, vt2, est, F_hat)))
+        alpha_ref = eta_r_dot + (-K1 * z1 + theta * e1_used) / chi  # eq. 24
+        z2_ref = x2_hat - alpha_ref
+        d_ref = obs.do_output(est, z2_ref, l) if nnso else est - F_hat
+        for got, ref in ((alpha, alpha_ref), (z2, z2_ref), (d_hat, d_ref), (v, -K2 * z2_ref - chi * z1 + vt2 - F_hat - d_ref)):
+            assert_array_equal(got, ref)
+
+
+def test_compiled_alpha_observer_step_equals_eq_26():
+    rng = np.random.default_rng(26)
+    s1, s2, s3, dt = 4.0, 3.5, 2.5, 0.01
+    split, euler = _alpha_observer_kernels(6, s1, s2)
+    exponents = np.array([1.0 - 1.0 / s3] * 6 + [1.0 - 2.0 / s3] * 6)
+    for _ in range(50):
+        vt1, vt2, alpha = rng.normal(size=(3, 6)) * rng.choice([1e-6, 1e-2, 1.0, 10.0], size=(3, 1))
+        m, am = split(vt1.tolist(), alpha.tolist())
+        new1, new2 = euler(dt, vt1.tolist(), vt2.tolist(), m, np.power(am, exponents).tolist())
+        d1, d2 = obs.alpha_observer_rhs(vt1, vt2, alpha, s1, s2, s3)
+        assert_allclose(new1, vt1 + dt * d1, rtol=1e-15, atol=0)
+        assert_allclose(new2, vt2 + dt * d2, rtol=1e-15, atol=0)

@@ -139,7 +139,7 @@ class Transformed:
 #: saturates ``e1 / beta`` outside the funnel; ``chi = beta / (beta^2 - e1^2)``)
 TRANSFORM = (
     ("ratio", "e1 / beta"),
-    ("r", "min(max(ratio, -ratio_limit), ratio_limit)"),
+    ("r", "ratio_limit if ratio > ratio_limit else -ratio_limit if ratio < -ratio_limit else ratio"),  # clip
     ("chi", "1.0 / (beta * (1.0 - r * r))"),
     ("theta", "(beta_dot / beta) * chi"),
     ("e1_used", "r * beta"),

@@ -353,3 +353,15 @@ def test_compiled_alpha_observer_step_equals_eq_26():
         d1, d2 = obs.alpha_observer_rhs(vt1, vt2, alpha, s1, s2, s3)
         assert_allclose(new1, vt1 + dt * d1, rtol=1e-15, atol=0)
         assert_allclose(new2, vt2 + dt * d2, rtol=1e-15, atol=0)
+
+
+@pytest.mark.parametrize("e1", [5.0, -5.0, 0.4995, -0.4995, 0.49949, -0.0, 0.0, 1e-300, math.nan, math.inf, -math.inf])
+def test_compiled_transform_clips_as_min_max(e1):
+    """The ratio's saturation at +-ratio_limit, written as a conditional expression, against min(max(...))."""
+    from auh_formation.performance import transform
+
+    limit, beta = 0.999, 0.5
+    z1, chi, theta, used, violated = transform([e1], [beta], [-0.1], limit)
+    r = min(max(e1 / beta, -limit), limit)
+    assert repr(used[0]) == repr(r * beta) and violated[0] == (abs(e1 / beta) >= 1.0)
+    assert repr(z1[0]) == repr(float(np.arctanh(r)))

@@ -11,8 +11,9 @@ in IEEE arithmetic for finite ``x``; at most the sign of a zero result differs. 
 keeps every term, which the tests use to show it.
 
 Compiled functions are cached by their source (:func:`compile_function`) and looked up by a
-short key (:data:`kernels`), so a model keeps only data, which its FMU state can copy and
-serialise, and building the same vehicle again compiles nothing. Both caches are bounded.
+short key of the constants they are built from (:data:`kernels`, :func:`key_of`), so a model
+keeps only data, which its FMU state can copy and serialise, and building the same vehicle
+again compiles nothing. The caches are bounded.
 """
 
 from __future__ import annotations
@@ -59,6 +60,25 @@ def linear_combination(coefficients, names, fold: bool = True) -> str:
 def digest(*values) -> str:
     """A short key of the ``repr`` of ``values`` (floats print exactly), for :data:`kernels`."""
     return hashlib.blake2b(repr(values).encode(), digest_size=12).hexdigest()
+
+
+_keys: dict[int, tuple] = {}
+
+
+def key_of(spec: tuple) -> str:
+    """:func:`digest` of ``spec``, remembered for this very object.
+
+    A model keeps the constants its kernels are built from as one tuple (``spec``) and asks for
+    its key every step: the digest is computed once per tuple object, so a spec that an FMU
+    state restore replaced gets its own key, and a key can never disagree with the constants
+    the kernel is built from. The memo holds the tuple, so its ``id`` cannot be reused meanwhile.
+    """
+    entry = _keys.get(id(spec))
+    if entry is None or entry[0] is not spec:
+        if len(_keys) >= CACHE_SIZE:
+            _keys.pop(next(iter(_keys)))
+        entry = _keys[id(spec)] = (spec, digest(spec))
+    return entry[1]
 
 
 class BoundedCache:

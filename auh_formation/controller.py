@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import observers as obs
-from .codegen import compile_function, digest, kernels, matrix_vector, render
+from .codegen import compile_function, kernels, key_of, matrix_vector, render
 from .errors import ExperienceError, FunnelError, ParameterError
 from .kinematics import body_rate
 from .learning import Experience, WindowAverage, weight_euler_factors, weight_step
@@ -290,7 +290,7 @@ class FormationController:
         q = p.network.q
         self.M = p.M
         self.M_inv = np.linalg.inv(p.M)
-        self._M_digest = digest(self.M.tolist())  # the key of tau = M x compiled, M's zeros left out (D56)
+        self._M_spec = tuple(map(tuple, self.M.tolist()))  # what tau = M x is compiled from (D56)
         self.W_hat = np.zeros((6, q))
         self.W_bar = np.zeros((6, q))
         if p.learning == "experience":
@@ -307,8 +307,10 @@ class FormationController:
         # dominates on 6 elements); the (6, q) weight maths stays in numpy, in preallocated
         # buffers. The states and diagnostics are lists; the properties below give arrays.
         self._dof = list(zip(*(getattr(p, name).tolist() for name in ("eta_star", "K1", "K2", "L1", "L2", "l"))))
-        # the key of the per-DOF law and observers compiled with these gains (D57)
-        self._kernel_key = digest(self._dof, p.observer, p.eso_bandwidth, p.s1, p.s2)
+        # what the per-DOF law and observers are compiled from, and only from (D57): the parameters
+        # are read when the controller is built, as the gains in _dof always were
+        # (rows copied: the FMU state restores an object met twice from the receiving instance)
+        self._spec = (tuple(tuple(float(g) for g in row) for row in self._dof), p.observer, p.eso_bandwidth, p.s1, p.s2)
         self._x1, self._x2, self._x3 = [0.0] * 6, p.x2_hat0.tolist(), [0.0] * 6
         self._vt1, self._vt2, self._xi = [0.0] * 6, [0.0] * 6, [0.0] * 6
         self.violations = 0
@@ -319,7 +321,10 @@ class FormationController:
         self._S = np.zeros(q)
         self._v = self._alpha = self._y = [0.0] * 6
         self._scratch = np.zeros((6, q))  # for weight_step
-        self._factors_key, self._factors, self._h_Gamma = None, None, None  # of weight_step, per (h, degree)
+        # of weight_step, per (h, degree); placeholders of the same types (an FMU state taken before the
+        # first step must restore into a controller that has stepped, and back)
+        self._factors_key, self._h_Gamma = (math.nan, math.nan), [0.0] * 6
+        self._factors = (np.ones((6, 1)), np.zeros((6, 1)))
 
     # -- states and diagnostics as arrays ---------------------------------------------
     x1_hat = property(lambda self: np.array(self._x1), lambda self, v: setattr(self, "_x1", _floats(v)))
@@ -374,13 +379,16 @@ class FormationController:
             F_hat = (self.weights @ self._S).tolist()
         y, eta_d, eta_d_dot = _floats(y), _floats(eta_d), _floats(eta_d_dot)
         beta, beta_dot = self.performance.at(t)
-        nnso, x2_hat, vt2 = p.observer == "nnso", self._x2, self._vt2
-        estimate = self._xi if nnso else self._x3  # DO state xi (eq. 29) or ESO state x3_hat
-        e1s = [yj - (dj + d[0]) for yj, dj, d in zip(y, eta_d, self._dof)]
+        spec, x2_hat, vt2 = self._spec, self._x2, self._vt2
+        dof, observer = spec[0], spec[1]
+        estimate = self._xi if observer == "nnso" else self._x3  # DO state xi (eq. 29) or ESO state x3_hat
+        e1s = [yj - (dj + d[0]) for yj, dj, d in zip(y, eta_d, dof)]
         z1s, chis, thetas, e1_used, violated = transform(e1s, beta, beta_dot, p.ratio_limit)
-        law = kernels.get(("control law", self._kernel_key), lambda: _law_kernel(self._dof, nnso))
+        law = kernels.get(("control law", key_of(spec)), lambda: _law_kernel(dof, observer == "nnso"))
+        # eta_r_dot = eta_d_dot: the formation offset eta_star is constant
         z2s, d_hats, vs, alphas = law(z1s, chis, thetas, e1_used, eta_d_dot, x2_hat, vt2, estimate, F_hat)
-        M_times = kernels.get(("M x", self._M_digest), lambda: matrix_vector(self.M))
+        M_spec = self._M_spec
+        M_times = kernels.get(("M x", key_of(M_spec)), lambda: matrix_vector(M_spec))
         self.tau = np.array(M_times(body_rate(y, vs)))  # tau = J1^-1 v = M J^-1 v
         self._e1, self._z1, self._z2, self._beta = e1s, z1s, z2s, beta
         self._d_hat, self._F_hat, self._violated = d_hats, F_hat, violated
@@ -409,17 +417,17 @@ class FormationController:
 
     def _advance_observers(self, h: float, y: list[float]) -> None:
         """Step 6: explicit Euler over ``h`` of the state, disturbance and ``alpha_dot`` observers."""
-        p = self.params
-        nnso, vt2, alpha = p.observer == "nnso", self._vt2, self._alpha
-        advance = kernels.get(("observers", self._kernel_key),
-                              lambda: _observer_kernel(self._dof, nnso, p.eso_bandwidth))
+        p, spec = self.params, self._spec
+        (dof, observer, w0, s1, s2), key = spec, key_of(spec)
+        nnso, vt2, alpha = observer == "nnso", self._vt2, self._alpha
+        advance = kernels.get(("observers", key), lambda: _observer_kernel(dof, nnso, w0))
         self._x1, self._x2, estimates = advance(h, self._x1, self._x2, self._xi if nnso else self._x3, y, self._v,
                                                 self._d_hat, self._F_hat, vt2, self._z2)
         if nnso:
             self._xi = estimates
         else:
             self._x3 = estimates
-        split, euler = kernels.get(("alpha observer", self._kernel_key), lambda: _alpha_observer_kernels(6, p.s1, p.s2))
+        split, euler = kernels.get(("alpha observer", key), lambda: _alpha_observer_kernels(len(dof), s1, s2))
         exponents, dt, vt1 = _sig_exponents(p.s3), h / p.alpha_substeps, self._vt1
         for _ in range(p.alpha_substeps):
             m, am = split(vt1, alpha)

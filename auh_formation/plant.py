@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import hydrodynamics as hd
-from .codegen import compile_function, digest, kernels, linear_combination, literal
+from .codegen import compile_function, kernels, key_of, linear_combination, literal
 from .errors import ParameterError
 from .kinematics import THETA_LIMIT, J, J_dot, check_pitch
 from .vehicles import VECTOR_FIELDS, Vehicle
@@ -55,9 +55,9 @@ class PlantModel:
         v = self.vehicle
         self.M = v.M
         self.M_inv = np.linalg.inv(self.M)
-        self._forces = hd.force_constants(self.M, v.D_lin, v.D_quad, v.W, v.B, v.r_g, v.r_b)
-        self._M_inv_flat = tuple(self.M_inv.ravel().tolist())
-        self._digest = digest(self._forces, self._M_inv_flat)  # the key of its compiled functions
+        # the constants its compiled functions are built from, and only from (D56)
+        self._constants = (hd.force_constants(self.M, v.D_lin, v.D_quad, v.W, v.B, v.r_g, v.r_b),
+                           tuple(self.M_inv.ravel().tolist()))
         for name in ("uncertainty_gain", "disturbance_gain", "theta_limit"):
             if not math.isfinite(getattr(self, name)):
                 raise ParameterError(f"{name}: {getattr(self, name)} must be finite")
@@ -70,10 +70,13 @@ class PlantModel:
         k = self.disturbance_gain
         return (0.0,) * 6 if k == 0.0 else tuple(k * d for d in hd.paper_disturbance(t))
 
+    _forces = property(lambda self: self._constants[0], doc=":func:`~auh_formation.hydrodynamics.force_constants`")
+    _M_inv_flat = property(lambda self: self._constants[1], doc="``M^-1`` row-major")
+
     def _internal_forces(self, eta, nu) -> tuple[float, ...]:
-        k_u = self.uncertainty_gain
-        forces = kernels.get(("forces", self._digest, k_u), lambda: hd.compiled_forces(self._forces, k_u))
-        return forces(eta[3], eta[4], nu)
+        k_u, (forces, _) = self.uncertainty_gain, self._constants
+        compiled = kernels.get(("forces", key_of(self._constants), k_u), lambda: hd.compiled_forces(forces, k_u))
+        return compiled(eta[3], eta[4], nu)
 
     def internal_forces(self, eta: np.ndarray, nu: np.ndarray) -> np.ndarray:
         """``C(nu) nu + D(nu) nu + k_u Delta(nu) + g(eta)`` (body frame)."""
@@ -82,13 +85,12 @@ class PlantModel:
     def _rhs_function(self):
         """``rhs(eta, nu, loads) -> [eta_dot, nu_dot]`` (12 floats), compiled for this vehicle (D56).
 
-        Looked up by the vehicle's digest, ``uncertainty_gain`` and ``theta_limit`` (both are
-        written into it as literals, so a changed value finds another function); the model
-        itself holds only data.
+        Looked up by the key of the vehicle's constants, ``uncertainty_gain`` and ``theta_limit``
+        (all written into it as literals, so a changed value finds another function); the
+        model itself holds only data.
         """
-        k_u, limit = self.uncertainty_gain, self.theta_limit
-        return kernels.get(("plant rhs", self._digest, k_u, limit),
-                           lambda: compile_rhs(self._forces, self._M_inv_flat, k_u, limit))
+        k_u, limit, constants = self.uncertainty_gain, self.theta_limit, self._constants
+        return kernels.get(("plant rhs", key_of(constants), k_u, limit), lambda: compile_rhs(*constants, k_u, limit))
 
     def _loads(self, t: float, tau) -> tuple[float, ...]:
         """``tau + k_d tau_d(t)`` as floats."""

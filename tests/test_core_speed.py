@@ -365,3 +365,45 @@ def test_compiled_transform_clips_as_min_max(e1):
     r = min(max(e1 / beta, -limit), limit)
     assert repr(used[0]) == repr(r * beta) and violated[0] == (abs(e1 / beta) >= 1.0)
     assert repr(z1[0]) == repr(float(np.arctanh(r)))
+
+
+def test_kernels_follow_the_constants_they_are_built_from():
+    """A changed parameter after construction cannot put a kernel under another's key, and a state
+    restored from another controller uses kernels of the restored gains (key_of follows the spec)."""
+    from auh_formation.fmi_ports import PortMap, deserialize, serialize
+
+    class Holder:
+        def __init__(self, core):
+            self.vars, self.core = {}, core
+
+    inputs = list(closed_loop_inputs_for_kernels())
+
+    def run(ctrl, steps):
+        return [ctrl.step(t, H, y, ed, edd, np.zeros((6, 200)), 0.0).copy() for t, y, ed, edd in steps]
+
+    def make(**changes):
+        c = FormationController(ControllerParameters(eta_star=np.array([0, 5.0, 0, 0, 0, 0]), **changes))
+        c.initialize(0.0, *inputs[0][1:])
+        return c
+
+    poisoner = make(K2=np.full(6, 4.0))
+    poisoner.params.observer = "eso"  # read when the controller was built: changes nothing
+    reference = run(make(), inputs[:50])
+    assert_array_equal(run(poisoner, inputs[:50]), reference)
+    other = make(K2=np.full(6, 6.0), L1=np.full(6, 20.0))
+    assert np.abs(np.array(run(other, inputs[:50])) - np.array(reference)).max() > 1e-6
+    # restore `other`'s state (gains included) into a default controller: it then steps as `other`
+    target = PortMap(Holder(make()))
+    source = PortMap(Holder(other))
+    target.set_state(deserialize(serialize(source.get_state(["core"]))).into(target.get_state(["core"])))
+    assert_array_equal(run(target.slave.core, inputs[50:80]), run(other, inputs[50:80]))
+
+
+def closed_loop_inputs_for_kernels():
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from bench_core import closed_loop_inputs
+
+    return closed_loop_inputs(80)

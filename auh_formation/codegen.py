@@ -65,6 +65,20 @@ def digest(*values) -> str:
 _keys: dict[int, tuple] = {}
 
 
+_built: dict[int, tuple] = {}
+
+
+def compiled_for(spec: tuple, build):
+    """``build(spec)`` (compiled functions), shared by every spec with the same :func:`key_of` and
+    remembered for this very object, so a model that asks every step pays one dictionary lookup."""
+    entry = _built.get(id(spec))
+    if entry is None or entry[0] is not spec or entry[1] is not build:
+        if len(_built) >= CACHE_SIZE:
+            _built.pop(next(iter(_built)))
+        entry = _built[id(spec)] = (spec, build, kernels.get((build.__qualname__, key_of(spec)), lambda: build(spec)))
+    return entry[2]
+
+
 def key_of(spec: tuple) -> str:
     """:func:`digest` of ``spec``, remembered for this very object.
 

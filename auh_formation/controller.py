@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import observers as obs
-from .codegen import compile_function, kernels, key_of, matrix_vector, render
+from .codegen import compile_function, compiled_for, matrix_vector, render
 from .errors import ExperienceError, FunnelError, ParameterError
 from .kinematics import body_rate
 from .learning import Experience, WindowAverage, weight_euler_factors, weight_step
@@ -259,6 +259,15 @@ def _observer_kernel(dof, nnso: bool, w0: float):
     return compile_function("advance_observers", "h, x1, x2, estimate, y, v, d_hat, F_hat, vt2, z2", body, {})
 
 
+def _controller_kernels(spec):
+    """``(control law, observers' step, alpha_dot observer halves, tau = M x)`` compiled from a
+    controller's spec ``(gains per DOF, observer, eso_bandwidth, s1, s2, M)``."""
+    dof, observer, w0, s1, s2, M = spec
+    nnso = observer == "nnso"
+    return (_law_kernel(dof, nnso), _observer_kernel(dof, nnso, w0), _alpha_observer_kernels(len(dof), s1, s2),
+            matrix_vector(M))
+
+
 def _positive(name: str, value: np.ndarray) -> None:
     if np.any(~(value > 0.0)):
         i = int(np.flatnonzero(~(value > 0.0))[0])
@@ -290,7 +299,6 @@ class FormationController:
         q = p.network.q
         self.M = p.M
         self.M_inv = np.linalg.inv(p.M)
-        self._M_spec = tuple(map(tuple, self.M.tolist()))  # what tau = M x is compiled from (D56)
         self.W_hat = np.zeros((6, q))
         self.W_bar = np.zeros((6, q))
         if p.learning == "experience":
@@ -307,10 +315,11 @@ class FormationController:
         # dominates on 6 elements); the (6, q) weight maths stays in numpy, in preallocated
         # buffers. The states and diagnostics are lists; the properties below give arrays.
         self._dof = list(zip(*(getattr(p, name).tolist() for name in ("eta_star", "K1", "K2", "L1", "L2", "l"))))
-        # what the per-DOF law and observers are compiled from, and only from (D57): the parameters
-        # are read when the controller is built, as the gains in _dof always were
+        # what the per-DOF law, the observers and tau = M x are compiled from, and only from (D56, D57):
+        # the parameters are read when the controller is built, as the gains in _dof always were
         # (rows copied: the FMU state restores an object met twice from the receiving instance)
-        self._spec = (tuple(tuple(float(g) for g in row) for row in self._dof), p.observer, p.eso_bandwidth, p.s1, p.s2)
+        self._spec = (tuple(tuple(float(g) for g in row) for row in self._dof), p.observer, p.eso_bandwidth,
+                      p.s1, p.s2, tuple(map(tuple, self.M.tolist())))
         self._x1, self._x2, self._x3 = [0.0] * 6, p.x2_hat0.tolist(), [0.0] * 6
         self._vt1, self._vt2, self._xi = [0.0] * 6, [0.0] * 6, [0.0] * 6
         self.violations = 0
@@ -380,15 +389,12 @@ class FormationController:
         y, eta_d, eta_d_dot = _floats(y), _floats(eta_d), _floats(eta_d_dot)
         beta, beta_dot = self.performance.at(t)
         spec, x2_hat, vt2 = self._spec, self._x2, self._vt2
-        dof, observer = spec[0], spec[1]
-        estimate = self._xi if observer == "nnso" else self._x3  # DO state xi (eq. 29) or ESO state x3_hat
-        e1s = [yj - (dj + d[0]) for yj, dj, d in zip(y, eta_d, dof)]
+        law, _, _, M_times = compiled_for(spec, _controller_kernels)
+        estimate = self._xi if spec[1] == "nnso" else self._x3  # DO state xi (eq. 29) or ESO state x3_hat
+        e1s = [yj - (dj + d[0]) for yj, dj, d in zip(y, eta_d, spec[0])]
         z1s, chis, thetas, e1_used, violated = transform(e1s, beta, beta_dot, p.ratio_limit)
-        law = kernels.get(("control law", key_of(spec)), lambda: _law_kernel(dof, observer == "nnso"))
         # eta_r_dot = eta_d_dot: the formation offset eta_star is constant
         z2s, d_hats, vs, alphas = law(z1s, chis, thetas, e1_used, eta_d_dot, x2_hat, vt2, estimate, F_hat)
-        M_spec = self._M_spec
-        M_times = kernels.get(("M x", key_of(M_spec)), lambda: matrix_vector(M_spec))
         self.tau = np.array(M_times(body_rate(y, vs)))  # tau = J1^-1 v = M J^-1 v
         self._e1, self._z1, self._z2, self._beta = e1s, z1s, z2s, beta
         self._d_hat, self._F_hat, self._violated = d_hats, F_hat, violated
@@ -418,16 +424,14 @@ class FormationController:
     def _advance_observers(self, h: float, y: list[float]) -> None:
         """Step 6: explicit Euler over ``h`` of the state, disturbance and ``alpha_dot`` observers."""
         p, spec = self.params, self._spec
-        (dof, observer, w0, s1, s2), key = spec, key_of(spec)
-        nnso, vt2, alpha = observer == "nnso", self._vt2, self._alpha
-        advance = kernels.get(("observers", key), lambda: _observer_kernel(dof, nnso, w0))
+        _, advance, (split, euler), _ = compiled_for(spec, _controller_kernels)
+        nnso, vt2, alpha = spec[1] == "nnso", self._vt2, self._alpha
         self._x1, self._x2, estimates = advance(h, self._x1, self._x2, self._xi if nnso else self._x3, y, self._v,
                                                 self._d_hat, self._F_hat, vt2, self._z2)
         if nnso:
             self._xi = estimates
         else:
             self._x3 = estimates
-        split, euler = kernels.get(("alpha observer", key), lambda: _alpha_observer_kernels(len(dof), s1, s2))
         exponents, dt, vt1 = _sig_exponents(p.s3), h / p.alpha_substeps, self._vt1
         for _ in range(p.alpha_substeps):
             m, am = split(vt1, alpha)

@@ -62,37 +62,37 @@ def digest(*values) -> str:
     return hashlib.blake2b(repr(values).encode(), digest_size=12).hexdigest()
 
 
+def _remembered(memo: dict, spec: tuple, tag, make):
+    """``make()`` for ``(spec, tag)``, remembered for this very ``spec`` object (bounded).
+
+    The memo holds the tuple, so its ``id`` cannot be reused while the entry lives; a spec that
+    an FMU state restore replaced is another object and gets its own entry.
+    """
+    entry = memo.get(id(spec))
+    if entry is None or entry[0] is not spec or entry[1] is not tag:
+        if len(memo) >= CACHE_SIZE:
+            memo.pop(next(iter(memo)))
+        entry = memo[id(spec)] = (spec, tag, make())
+    return entry[2]
+
+
 _keys: dict[int, tuple] = {}
-
-
 _built: dict[int, tuple] = {}
+
+
+def key_of(spec: tuple) -> str:
+    """:func:`digest` of ``spec``, computed once per tuple object.
+
+    A model keeps the constants its kernels are built from as one tuple (``spec``) and asks for
+    its key every step, so a key can never disagree with the constants the kernel is built from.
+    """
+    return _remembered(_keys, spec, None, lambda: digest(spec))
 
 
 def compiled_for(spec: tuple, build):
     """``build(spec)`` (compiled functions), shared by every spec with the same :func:`key_of` and
     remembered for this very object, so a model that asks every step pays one dictionary lookup."""
-    entry = _built.get(id(spec))
-    if entry is None or entry[0] is not spec or entry[1] is not build:
-        if len(_built) >= CACHE_SIZE:
-            _built.pop(next(iter(_built)))
-        entry = _built[id(spec)] = (spec, build, kernels.get((build.__qualname__, key_of(spec)), lambda: build(spec)))
-    return entry[2]
-
-
-def key_of(spec: tuple) -> str:
-    """:func:`digest` of ``spec``, remembered for this very object.
-
-    A model keeps the constants its kernels are built from as one tuple (``spec``) and asks for
-    its key every step: the digest is computed once per tuple object, so a spec that an FMU
-    state restore replaced gets its own key, and a key can never disagree with the constants
-    the kernel is built from. The memo holds the tuple, so its ``id`` cannot be reused meanwhile.
-    """
-    entry = _keys.get(id(spec))
-    if entry is None or entry[0] is not spec:
-        if len(_keys) >= CACHE_SIZE:
-            _keys.pop(next(iter(_keys)))
-        entry = _keys[id(spec)] = (spec, digest(spec))
-    return entry[1]
+    return _remembered(_built, spec, build, lambda: kernels.get((build.__qualname__, key_of(spec)), lambda: build(spec)))
 
 
 class BoundedCache:
@@ -187,11 +187,27 @@ def render(expression: str, names: dict) -> str:
     return _NAME.sub(value, expression)
 
 
-def expression_function(name: str, arguments: str, expressions, doc: str):
-    """``def name(arguments): return (expressions)``, compiled: the equations in ``expressions``
-    (strings over the ``arguments``) evaluated as written, on floats or numpy arrays alike."""
-    returned = ", ".join(expressions) + ("," if len(expressions) == 1 else "")
-    function = compile_function(name, arguments, [f"return {returned}" if len(expressions) > 1
-                                                  else f"return {expressions[0]}"], {})
+def expression_function(name: str, arguments: str, expressions, doc: str, namespace=None):
+    """``def name(arguments): return expressions``, compiled: the equations in ``expressions``
+    (strings over the ``arguments``) evaluated as written, on floats or numpy arrays alike (one
+    expression gives its value, several a tuple)."""
+    function = compile_function(name, arguments, [f"return {', '.join(expressions)}"], namespace or {})
     function.__doc__ = doc
     return function
+
+
+def assignments(steps, names: dict, suffix) -> list[str]:
+    """Lines ``name{suffix} = expression`` for the ``(name, expression)`` pairs of ``steps`` in
+    order, each :func:`render`-ed with ``names`` and the names set before it (as ``name{suffix}``)."""
+    names, lines = dict(names), []
+    for name, expression in steps:
+        lines.append(f"{name}{suffix} = {render(expression, names)}")
+        names[name] = f"{name}{suffix}"
+    return lines
+
+
+def returned(columns, n: int, brackets: str = "[]") -> str:
+    """``return [a0, .., a{n-1}], [b0, ..], ..`` for the column names ``columns`` (``brackets``
+    ``"()"`` gives tuples)."""
+    opening, closing = brackets
+    return "return " + ", ".join(opening + "".join(f"{c}{j}, " for j in range(n)) + closing for c in columns)

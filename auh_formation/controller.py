@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import observers as obs
-from .codegen import compile_function, compiled_for, matrix_vector, render
+from .codegen import assignments, compile_function, compiled_for, matrix_vector, render, returned
 from .errors import ExperienceError, FunnelError, ParameterError
 from .kinematics import body_rate
 from .learning import Experience, WindowAverage, weight_euler_factors, weight_step
@@ -210,7 +210,7 @@ def _alpha_observer_kernels(n: int, s1: float, s2: float):
         names = {"s1": s1, "s2": s2, "vt2": f"vt2[{j}]", "m": f"m[{j}]", "p1": f"powers[{j}]", "p2": f"powers[{n + j}]"}
         euler += [f"a{j} = vt1[{j}] + dt * ({render(obs.ALPHA_OBSERVER[0], names)})",
                   f"b{j} = vt2[{j}] + dt * ({render(obs.ALPHA_OBSERVER[1], names)})"]
-    euler.append("return [" + ", ".join(f"a{j}" for j in range(n)) + "], [" + ", ".join(f"b{j}" for j in range(n)) + "]")
+    euler.append(returned(("a", "b"), n))
     return (compile_function("alpha_split", "vt1, alpha", split, {}),
             compile_function("alpha_euler", "dt, vt1, vt2, m, powers", euler, {"copysign": math.copysign}))
 
@@ -229,16 +229,13 @@ ESO_ESTIMATE = "x3_hat - F_hat"
 def _law_kernel(dof, nnso: bool):
     """Steps 2-5 for every DOF, compiled with the gains of ``dof`` (rows ``(eta_star, K1, K2, L1, L2, l)``)
     as literals: ``law(z1, chi, theta, e1_used, eta_r_dot, x2_hat, vt2, estimate, F_hat) -> (z2, d_hat, v, alpha)``."""
+    steps = [(name, expression or (obs.DO_OUTPUT if nnso else ESO_ESTIMATE)) for name, expression in LAW]
     body = []
     for j, (_, K1, K2, _, _, l) in enumerate(dof):
         names = {"K1": K1, "K2": K2, "l": l, "xi": f"estimate[{j}]", "x3_hat": f"estimate[{j}]"}
         names.update({n: f"{n}[{j}]" for n in ("z1", "chi", "theta", "e1_used", "eta_r_dot", "x2_hat", "vt2", "F_hat")})
-        for name, expression in LAW:
-            expression = expression or (obs.DO_OUTPUT if nnso else ESO_ESTIMATE)
-            body.append(f"{name}{j} = {render(expression, names)}")
-            names[name] = f"{name}{j}"
-    body.append("return " + ", ".join("(" + "".join(f"{n}{j}, " for j in range(len(dof))) + ")"
-                                      for n in ("z2", "d_hat", "v", "alpha")))
+        body += assignments(steps, names, j)
+    body.append(returned(("z2", "d_hat", "v", "alpha"), len(dof), "()"))
     return compile_function("control_law", "z1, chi, theta, e1_used, eta_r_dot, x2_hat, vt2, estimate, F_hat", body, {})
 
 
@@ -254,8 +251,7 @@ def _observer_kernel(dof, nnso: bool, w0: float):
         rates = (*obs.NNSO, obs.DO_RHS) if nnso else obs.ESO
         for state, old, rate in zip(("x1n", "x2n", "en"), ("x1_hat", "x2_hat", "xi" if nnso else "x3_hat"), rates):
             body.append(f"{state}{j} = {names[old]} + h * ({render(rate, names)})")
-    body.append("return " + ", ".join("[" + ", ".join(f"{n}{j}" for j in range(len(dof))) + "]"
-                                      for n in ("x1n", "x2n", "en")))
+    body.append(returned(("x1n", "x2n", "en"), len(dof)))
     return compile_function("advance_observers", "h, x1, x2, estimate, y, v, d_hat, F_hat, vt2, z2", body, {})
 
 

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .codegen import compile_function, expression_function
+from .codegen import expression_function
 
 # Each equation is written once, as an expression over the names of its arguments. The
 # functions below evaluate them as written, on floats or arrays; the controller compiles the
@@ -48,8 +48,8 @@ do_output = expression_function("do_output", "xi, z2, l", (DO_OUTPUT,), "Disturb
 #: (``copysign(p, m)`` is ``sig^a(m)``)
 ALPHA_OBSERVER = ("vt2 - s1 * copysign(p1, m)", "-s2 * copysign(p2, m)")
 
-_alpha_rates = compile_function("alpha_rates", "vt2, m, p1, p2, s1, s2", [f"return {', '.join(ALPHA_OBSERVER)}"],
-                                {"copysign": np.copysign})
+_alpha_rates = expression_function("alpha_rates", "vt2, m, p1, p2, s1, s2", ALPHA_OBSERVER,
+                                   "eq. 26's rates from the powers ``p1``, ``p2`` of ``|m|``.", {"copysign": np.copysign})
 
 
 def sig(m, a):

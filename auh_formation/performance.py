@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .codegen import compile_function, kernels, render
+from .codegen import assignments, compile_function, kernels, returned
 from .errors import ParameterError
 
 
@@ -147,23 +147,10 @@ TRANSFORM = (
 )
 
 
-def transform_source(dof: int, names: dict) -> list[str]:
-    """Lines computing :data:`TRANSFORM` for DOF ``dof`` with ``names`` for ``e1``, ``beta``,
-    ``beta_dot`` and ``ratio_limit`` (strings or floats, :func:`~auh_formation.codegen.render`);
-    the results are ``ratio{dof}``, ``r{dof}``, ``chi{dof}``, ... ."""
-    names = dict(names)
-    lines = []
-    for name, expression in TRANSFORM:
-        lines.append(f"{name}{dof} = {render(expression, names)}")
-        names[name] = f"{name}{dof}"
-    return lines
-
-
 def _compiled_transform(n: int):
-    body = [line for j in range(n) for line in transform_source(
-        j, {"e1": f"e1[{j}]", "beta": f"beta[{j}]", "beta_dot": f"beta_dot[{j}]"})]
-    columns = ("r", "chi", "theta", "e1_used", "violated")
-    body.append("return " + ", ".join("(" + "".join(f"{name}{j}, " for j in range(n)) + ")" for name in columns))
+    body = [line for j in range(n) for line in assignments(
+        TRANSFORM, {"e1": f"e1[{j}]", "beta": f"beta[{j}]", "beta_dot": f"beta_dot[{j}]"}, j)]
+    body.append(returned(("r", "chi", "theta", "e1_used", "violated"), n, "()"))
     return compile_function("transform", "e1, beta, beta_dot, ratio_limit", body, {})
 
 

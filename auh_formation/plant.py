@@ -74,9 +74,7 @@ class PlantModel:
     _M_inv_flat = property(lambda self: self._constants[1], doc="``M^-1`` row-major")
 
     def _internal_forces(self, eta, nu) -> tuple[float, ...]:
-        k_u, (forces, _) = self.uncertainty_gain, self._constants
-        compiled = kernels.get(("forces", key_of(self._constants), k_u), lambda: hd.compiled_forces(forces, k_u))
-        return compiled(eta[3], eta[4], nu)
+        return hd.internal_forces(self._forces, eta[3], eta[4], nu, self.uncertainty_gain)  # not on the step's path
 
     def internal_forces(self, eta: np.ndarray, nu: np.ndarray) -> np.ndarray:
         """``C(nu) nu + D(nu) nu + k_u Delta(nu) + g(eta)`` (body frame)."""

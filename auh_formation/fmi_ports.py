@@ -447,6 +447,7 @@ class PortSlave(Fmi2Slave):
         super().__init__(**kwargs)
         self.ports = PortMap(self)
         self.time = 0.0
+        self._integer_getters: dict[tuple[int, ...], list] = {}
         _LIVE.add(self)
 
     def get_real(self, vrs):
@@ -454,6 +455,16 @@ class PortSlave(Fmi2Slave):
 
     def set_real(self, vrs, values):
         self.ports.set_real(vrs, values)
+
+    def get_integer(self, vrs):
+        # a master reads the same Integers (counters, pointers) every step: pythonfmu's loop checks
+        # each variable's type at every call, so the getters are looked up once per list
+        getters = self._integer_getters.get(tuple(vrs))
+        if getters is None:
+            values = super().get_integer(vrs)  # raises for a variable that is not an Integer
+            self._integer_getters[tuple(vrs)] = [self.vars[vr].getter for vr in vrs]
+            return values
+        return [int(get()) for get in getters]
 
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
         self.time = start_time

@@ -22,7 +22,7 @@ import numpy as np
 from . import hydrodynamics as hd
 from .codegen import compile_function, kernels, key_of, linear_combination, literal
 from .errors import ParameterError
-from .kinematics import THETA_LIMIT, J, J_dot, check_pitch
+from .kinematics import THETA_LIMIT, check_pitch
 from .vehicles import VECTOR_FIELDS, Vehicle
 
 
@@ -106,8 +106,23 @@ class PlantModel:
 
     def lumped_uncertainty(self, eta: np.ndarray, nu: np.ndarray) -> np.ndarray:
         """``F`` of paper eq. 3 in the earth frame (m/s^2, rad/s^2)."""
-        Jm = J(eta, self.theta_limit)
-        return J_dot(eta, nu, self.theta_limit) @ nu - Jm @ (self.M_inv @ self.internal_forces(eta, nu))
+        return self.diagnostics(0.0, eta, nu, (0.0,) * 6)[1]
+
+    def diagnostics(self, t: float, eta, nu, tau_ext) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(eta_dot, F, tau_d, a_d)`` at time ``t`` (s) for the pose ``eta`` and velocity ``nu``.
+
+        ``eta_dot = J(eta) nu`` (m/s, rad/s), ``F`` as :meth:`lumped_uncertainty`, ``tau_d`` the
+        applied disturbance (:meth:`disturbance`, N and N m) and ``a_d = J(eta) M^-1 (tau_d +
+        tau_ext)``, the acceleration of the external loads (m/s^2, rad/s^2): the plant FMU's
+        diagnostic outputs, from one compiled function (:func:`diagnostics_source`).
+        """
+        tau_d = self._disturbance(t)
+        extra = [d + e for d, e in zip(tau_d, np.asarray(tau_ext, float).tolist())]
+        k_u, limit, constants = self.uncertainty_gain, self.theta_limit, self._constants
+        diagnostics = kernels.get(("plant diagnostics", key_of(constants), k_u, limit),
+                                  lambda: compile_diagnostics(*constants, k_u, limit))
+        out = diagnostics(np.asarray(eta, float).tolist(), np.asarray(nu, float).tolist(), extra)
+        return np.array(out[:6]), np.array(out[6:12]), np.array(tau_d), np.array(out[12:])
 
     def step(self, t: float, x: np.ndarray, tau, h: float, substeps: int = 1) -> np.ndarray:
         """Advance ``x`` from ``t`` to ``t + h`` by ``substeps`` classical RK4 steps, ``tau`` held
@@ -172,21 +187,87 @@ def rhs_source(forces: tuple[float, ...], M_inv_flat: tuple[float, ...], k_u: fl
     f = ("f1", "f2", "f3", "f4", "f5", "f6")
     return [
         "l1, l2, l3, l4, l5, l6 = loads",
+        *_preamble(theta_limit),
+        *hd.forces_source(forces, k_u, fold),
+        "f1, f2, f3, f4, f5, f6 = l1 - c1, l2 - c2, l3 - c3, l4 - c4, l5 - c5, l6 - c6",
+        "return (",
+        *(f"        {e}," for e in pose_rate(NU)),
+        *(f"        {linear_combination(M_inv_flat[6 * i:6 * i + 6], f, fold)}," for i in range(6)),
+        ")",
+    ]
+
+
+NU = ("u", "v", "w", "p", "q", "r")
+
+
+def _preamble(theta_limit: float) -> list[str]:
+    """Lines unpacking ``nu`` and ``eta``'s angles, refusing the pitch limit, and the trigonometry
+    that :func:`pose_rate` and :func:`~auh_formation.hydrodynamics.forces_source` read."""
+    return [
         "u, v, w, p, q, r = nu",
         "phi, theta, psi = eta[3], eta[4], eta[5]",
         f"check_pitch(theta, {literal(theta_limit)})",
         "cphi, sphi = cos(phi), sin(phi)",
         "cth, sth, tth = cos(theta), sin(theta), tan(theta)",
         "cpsi, spsi = cos(psi), sin(psi)",
+    ]
+
+
+def pose_rate(x: tuple[str, ...]) -> list[str]:
+    """``J(eta) x`` (Fossen 2021, eq. 2.53: ``R_zyx`` on the first three, ``T_zyx`` on the last three)
+    as six expressions in the float names ``x``, reading the trigonometry of :func:`_preamble`."""
+    a, b, c, d, e, f = x
+    return [f"cpsi * cth * {a} + (-spsi * cphi + cpsi * sth * sphi) * {b} + (spsi * sphi + cpsi * cphi * sth) * {c}",
+            f"spsi * cth * {a} + (cpsi * cphi + sphi * sth * spsi) * {b} + (-cpsi * sphi + sth * spsi * cphi) * {c}",
+            f"-sth * {a} + cth * sphi * {b} + cth * cphi * {c}",
+            f"{d} + sphi * tth * {e} + cphi * tth * {f}",
+            f"cphi * {e} + -sphi * {f}",
+            f"sphi / cth * {e} + cphi / cth * {f}"]
+
+
+def diagnostics_source(forces: tuple[float, ...], M_inv_flat: tuple[float, ...], k_u: float, theta_limit: float,
+                       fold: bool = True) -> list[str]:
+    """Body of ``diagnostics(eta, nu, extra)``: ``eta_dot``, ``F`` and ``J M^-1 extra`` (18 floats).
+
+    * ``eta_dot = J(eta) nu`` (:func:`pose_rate`, as in the right-hand side);
+    * ``F = J_dot(eta, nu) nu - J(eta) M^-1 forces`` (paper eq. 3; the module docstring), with
+      ``J_dot nu = [R (omega x nu_1), (dT/dphi phi_dot + dT/dtheta theta_dot) omega]``
+      (Fossen 2021, eq. 2.56; :func:`~auh_formation.kinematics.J_dot` is the same as a matrix);
+    * ``J(eta) M^-1 extra``: the acceleration a body-frame load ``extra`` gives (``a_d``).
+
+    On floats, the constants folded in, as :func:`rhs_source`: the FMU's diagnostic outputs
+    cost a few numpy calls each otherwise, and the recorder reads them every output row.
+    """
+    m = [f"m{i}" for i in range(1, 7)]
+    g = [f"g{i}" for i in range(1, 7)]
+    return [
+        "x1, x2, x3, x4, x5, x6 = extra",
+        *_preamble(theta_limit),
         *hd.forces_source(forces, k_u, fold),
-        "f1, f2, f3, f4, f5, f6 = l1 - c1, l2 - c2, l3 - c3, l4 - c4, l5 - c5, l6 - c6",
-        "return (cpsi * cth * u + (-spsi * cphi + cpsi * sth * sphi) * v + (spsi * sphi + cpsi * cphi * sth) * w,",
-        "        spsi * cth * u + (cpsi * cphi + sphi * sth * spsi) * v + (-cpsi * sphi + sth * spsi * cphi) * w,",
-        "        -sth * u + cth * sphi * v + cth * cphi * w, p + sphi * tth * q + cphi * tth * r,",
-        "        cphi * q + -sphi * r, sphi / cth * q + cphi / cth * r,",
-        *(f"        {linear_combination(M_inv_flat[6 * i:6 * i + 6], f, fold)}," for i in range(6)),
+        *(f"{m[i]} = {linear_combination(M_inv_flat[6 * i:6 * i + 6], ('c1', 'c2', 'c3', 'c4', 'c5', 'c6'), fold)}"
+          for i in range(6)),
+        *(f"{g[i]} = {linear_combination(M_inv_flat[6 * i:6 * i + 6], ('x1', 'x2', 'x3', 'x4', 'x5', 'x6'), fold)}"
+          for i in range(6)),
+        "y1, y2, y3 = q * w - r * v, r * u - p * w, p * v - q * u",  # omega x nu_1
+        "phi_dot, theta_dot, sec2 = p + sphi * tth * q + cphi * tth * r, cphi * q + -sphi * r, 1.0 / (cth * cth)",
+        "jd4 = (cphi * tth * q - sphi * tth * r) * phi_dot + (sphi * sec2 * q + cphi * sec2 * r) * theta_dot",
+        "jd5 = (-sphi * q - cphi * r) * phi_dot",
+        "jd6 = (cphi / cth * q - sphi / cth * r) * phi_dot + (sphi * sth * sec2 * q + cphi * sth * sec2 * r) * theta_dot",
+        "jm1, jm2, jm3, jm4, jm5, jm6 = " + ", ".join(pose_rate(m)),
+        "return (",
+        *(f"        {e}," for e in pose_rate(NU)),
+        *(f"        {jd} - jm{i + 1}," for i, jd in enumerate([*pose_rate(("y1", "y2", "y3", "0.0", "0.0", "0.0"))[:3],
+                                                              "jd4", "jd5", "jd6"])),
+        *(f"        {e}," for e in pose_rate(g)),
         ")",
     ]
+
+
+def compile_diagnostics(forces, M_inv_flat, k_u: float, theta_limit: float, fold: bool = True):
+    """:func:`diagnostics_source` compiled: ``diagnostics(eta, nu, extra)``."""
+    namespace = {"cos": math.cos, "sin": math.sin, "tan": math.tan, "check_pitch": check_pitch}
+    return compile_function("plant_diagnostics", "eta, nu, extra",
+                            diagnostics_source(forces, M_inv_flat, k_u, theta_limit, fold), namespace)
 
 
 def compile_rhs(forces, M_inv_flat, k_u: float, theta_limit: float, fold: bool = True):

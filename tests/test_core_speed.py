@@ -132,6 +132,30 @@ def test_compiled_forces_equal_the_matrix_form():
         assert_allclose(hd.internal_forces(c, phi, theta, nu.tolist(), 0.0), expected, rtol=1e-12, atol=1e-9)
 
 
+@pytest.mark.parametrize("vehicle_name, k_u, k_d", [
+    ("paper_disc", 1.0, 1.0), ("paper_disc", 0.0, 0.0), ("bluerov2_heavy", 1.0, 0.5), ("dense", 0.7, 1.0),
+])
+def test_diagnostics_equal_the_matrix_formulas(vehicle_name, k_u, k_d):
+    """The plant FMU's diagnostic outputs, compiled: ``J nu``, ``F = J_dot nu - J M^-1 forces``,
+    ``tau_d`` and ``J M^-1 (tau_d + tau_ext)``, against numpy's matrices (:func:`J`, :func:`J_dot`)."""
+    from auh_formation.kinematics import J, J_dot
+
+    v = dense_vehicle(False) if vehicle_name == "dense" else vehicle(vehicle_name)
+    plant = PlantModel(v, uncertainty_gain=k_u, disturbance_gain=k_d)
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        eta = np.r_[rng.normal(size=3) * 10, rng.uniform(-1.5, 1.5, 3)]
+        nu, tau_ext, t = rng.normal(size=6) * 2, rng.normal(size=6) * 50, rng.uniform(0.0, 200.0)
+        Jm, tau_d = J(eta), plant.disturbance(t)
+        expected = (Jm @ nu, J_dot(eta, nu) @ nu - Jm @ (plant.M_inv @ plant.internal_forces(eta, nu)), tau_d,
+                    Jm @ (plant.M_inv @ (tau_d + tau_ext)))
+        for got, want in zip(plant.diagnostics(t, eta, nu, tau_ext), expected):
+            assert_allclose(got, want, rtol=1e-12, atol=1e-12 * (1 + np.abs(want).max()))
+    assert_array_equal(plant.lumped_uncertainty(eta, nu), plant.diagnostics(t, eta, nu, tau_ext)[1])
+    with pytest.raises(PitchSingularityError):
+        plant.diagnostics(0.0, np.r_[0, 0, 0, 0, plant.theta_limit, 0], nu, tau_ext)
+
+
 def test_a_changed_uncertainty_gain_or_pitch_limit_finds_its_own_function():
     x = np.r_[0.0, 0.0, 0.0, 0.1, 0.4, 0.3, 1.5, 0.3, -0.2, 0.05, 0.02, 0.2]
     tau = np.array([100.0, -20.0, 5.0, 1.0, -2.0, 3.0])

@@ -199,3 +199,23 @@ def test_other_hosts_see_standard_integer_variables(fmus):
             assert (v.type, v.causality, v.variability) == ("Integer", causality, "discrete")
             if causality == "input":
                 assert int(v.start) == 0  # default: the Real ports
+
+
+@pytest.mark.fmu
+def test_integer_reads_follow_the_values_and_refuse_a_real(fmus):
+    """The slave's Integer reads look the getters up once per list of references (issue 12):
+    repeated reads still follow the outputs, and a Real asked for as an Integer still fails."""
+    slave = controller(fmus, "integers")
+    try:
+        counter = slave.integer_reader("broadcasts")
+        seen = [counter(0.0)]
+        for k in range(3):
+            slave.do_step(k * H, H)
+            seen.append(counter((k + 1) * H))
+        assert seen == [1, 2, 3, 4]  # adaptive: every step moves the weights in use
+        tau = slave.reference("tau[1]")
+        ints = (ctypes.c_int * 1)()
+        status = slave.fmu.dll.fmi2GetInteger(slave.component, (ctypes.c_uint * 1)(tau), 1, ints)
+        assert status > 1
+    finally:
+        slave.close()

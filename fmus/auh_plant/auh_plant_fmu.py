@@ -23,7 +23,7 @@ from auh_formation.fmi_ports import (
     PortSlave,
     fail,
 )
-from auh_formation.kinematics import THETA_LIMIT, J
+from auh_formation.kinematics import THETA_LIMIT
 from auh_formation.plant import plant_from_parameters
 from auh_formation.vehicles import PARAMETER_INFO, VECTOR_FIELDS, Vehicle, vehicle
 
@@ -132,9 +132,6 @@ class AuhPlant(PortSlave):
             self.eta[:], self.nu[:] = x[:6], x[6:]
         elif not self._stale:
             return
-        Jm = J(self.eta, model.theta_limit)
-        self.eta_dot[:] = Jm @ self.nu
-        self.F[:] = model.lumped_uncertainty(self.eta, self.nu)
-        self.tau_d[:] = model.disturbance(self.time)
-        self.a_d[:] = Jm @ (model.M_inv @ (self.tau_d + self.tau_ext))
+        self.eta_dot[:], self.F[:], self.tau_d[:], self.a_d[:] = model.diagnostics(self.time, self.eta, self.nu,
+                                                                                  self.tau_ext)
         self._stale = self.model is None

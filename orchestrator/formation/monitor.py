@@ -23,16 +23,19 @@ class ErrorMaxima:
         self.max_after_tf = np.zeros((n, 6))
         self.max_after_tb = np.zeros((n, 6))
         self.t_f, self.t_b = np.asarray(t_f, float), np.asarray(t_b, float)
+        # per phase: its maxima, its start per agent, and the first and last start (a float
+        # comparison per step decides whether none, some or all agents are in the phase)
+        self._phases = [(maxima, start, float(start.min(initial=np.inf)), float(start.max(initial=-np.inf)))
+                        for maxima, start in ((self.max_after_tf, self.t_f), (self.max_after_tb, self.t_b))]
 
     def update(self, t: float, eta: np.ndarray, eta_d: np.ndarray) -> None:
         e = np.abs(eta - eta_d - self.offsets)
         np.maximum(self.max_all, e, out=self.max_all)
-        for maxima, start in ((self.max_after_tf, self.t_f), (self.max_after_tb, self.t_b)):
-            after = t > start
-            if after.all():
+        for maxima, start, first, last in self._phases:
+            if t > last:
                 np.maximum(maxima, e, out=maxima)
-            elif after.any():  # e >= 0 and the maxima start at 0: masking by multiplication is exact
-                np.maximum(maxima, e * after[:, None], out=maxima)
+            elif t > first:  # e >= 0 and the maxima start at 0: masking by multiplication is exact
+                np.maximum(maxima, e * (t > start)[:, None], out=maxima)
 
 
 class TrackingMonitor(ErrorMaxima):

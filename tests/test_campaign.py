@@ -400,15 +400,19 @@ def interrupt_after_a_case(cmd: list[str], out: Path, whole_group: bool = False)
 
 
 @pytest.mark.scenario
-def test_interrupt_then_resume(local_campaign, tmp_path):
-    path, local_out, _ = local_campaign
+def test_interrupt_then_resume(tmp_path):
+    # 16 short cases: the interrupt lands after the first summary, and however late it is handled
+    # (a busy machine), cases of the sweep are still to run (with 4 of them it once came after all)
+    path = write(tmp_path, SWEEP.replace("runs = 2", "runs = 8"))
+    reference = tmp_path / "reference"
+    assert main(["sweep", str(path), "--out", str(reference), "--workers", "2", "--no-plots"]) == 1  # failed cases
     out = tmp_path / "out"
     cmd = [str(BIN / "auh-formation"), "sweep", str(path), "--out", str(out), "--workers", "1", "--no-plots"]
     returncode, stderr = interrupt_after_a_case(cmd, out)
     assert returncode == 1, stderr
     rows = read_csv(out / "campaign.csv")
     finished = [r for r in rows if r["status"] in ("ok", "failed")]
-    assert 1 <= len(finished) < 4 and {r["status"] for r in rows} >= {"interrupted"}
+    assert 1 <= len(finished) < 16 and {r["status"] for r in rows} >= {"interrupted"}
     before = {r["id"]: r["wall_time"] for r in finished}
 
     # a changed sweep file is refused
@@ -422,7 +426,7 @@ def test_interrupt_then_resume(local_campaign, tmp_path):
     assert f"({len(finished)} done before)" in proc3.stderr
     rows = read_csv(out / "campaign.csv")
     assert {r["id"]: r["wall_time"] for r in rows if r["id"] in before} == before  # not run again
-    assert deterministic(out / "campaign.csv") == deterministic(local_out / "campaign.csv")
+    assert deterministic(out / "campaign.csv") == deterministic(reference / "campaign.csv")
 
 
 @pytest.mark.scenario

@@ -86,7 +86,17 @@ def fail(slave, message: str, error: type[Exception] = RuntimeError):
     """
     slave.log(message, Fmi2Status.error)
     _KEEP_ALIVE.append((slave, type(slave), slave.log_queue))
-    raise error(message)
+    err = error(message)
+    err.reported = True  # (a guarded accessor passes it on as it is)
+    raise err
+
+
+def _reported(slave, call: str, err: Exception):
+    """Raise ``err`` as it is if :func:`fail` raised it, else through :func:`fail` (naming ``call``):
+    every exception that leaves a slave's accessor must keep pythonfmu's extra references."""
+    if getattr(err, "reported", False):
+        raise err
+    fail(slave, f"{slave.instance_name}: {call}: {type(err).__name__}: {err}", type(err))
 
 
 class UnitReal(Real):
@@ -450,21 +460,73 @@ class PortSlave(Fmi2Slave):
         self._integer_getters: dict[tuple[int, ...], list] = {}
         _LIVE.add(self)
 
+    # Every accessor lets an exception out only through fail() (_reported): pythonfmu's C++ layer
+    # releases references once too often after one, and fail() keeps them.
     def get_real(self, vrs):
-        return self.ports.get_real(vrs)
+        try:
+            return self.ports.get_real(vrs)
+        except Exception as err:  # e.g. a diagnostic output's refresh
+            _reported(self, "fmi2GetReal", err)
 
     def set_real(self, vrs, values):
-        self.ports.set_real(vrs, values)
+        try:
+            self.ports.set_real(vrs, values)
+        except Exception as err:
+            _reported(self, "fmi2SetReal", err)
 
     def get_integer(self, vrs):
         # a master reads the same Integers (counters, pointers) every step: pythonfmu's loop checks
         # each variable's type at every call, so the getters are looked up once per list
-        getters = self._integer_getters.get(tuple(vrs))
-        if getters is None:
-            values = super().get_integer(vrs)  # raises for a variable that is not an Integer
-            self._integer_getters[tuple(vrs)] = [self.vars[vr].getter for vr in vrs]
-            return values
-        return [int(get()) for get in getters]
+        try:
+            getters = self._integer_getters.get(tuple(vrs))
+            if getters is None:
+                getters = [self._variable(vr, Integer).getter for vr in vrs]
+                self._integer_getters[tuple(vrs)] = getters
+            return [int(get()) for get in getters]
+        except Exception as err:
+            _reported(self, "fmi2GetInteger", err)
+
+    def _variable(self, vr: int, kind: type):
+        """The variable ``vr`` if it is a ``kind`` (pythonfmu's variable class), else :func:`fail`."""
+        var = self.vars.get(vr)
+        if not isinstance(var, kind):
+            fail(self, f"{self.instance_name}: no {kind.__name__} variable with valueReference={vr}", TypeError)
+        return var
+
+    # pythonfmu's own versions of the other accessors raise for a wrong reference without fail()
+    def get_boolean(self, vrs):
+        try:
+            return [bool(self._variable(vr, Boolean).getter()) for vr in vrs]
+        except Exception as err:
+            _reported(self, "fmi2GetBoolean", err)
+
+    def get_string(self, vrs):
+        try:
+            return [str(self._variable(vr, String).getter()) for vr in vrs]
+        except Exception as err:
+            _reported(self, "fmi2GetString", err)
+
+    def set_integer(self, vrs, values):
+        self._set(vrs, values, Integer, "fmi2SetInteger")
+
+    def set_boolean(self, vrs, values):
+        self._set(vrs, values, Boolean, "fmi2SetBoolean")
+
+    def set_string(self, vrs, values):
+        self._set(vrs, values, String, "fmi2SetString")
+
+    def _set(self, vrs, values, kind: type, call: str) -> None:
+        try:
+            for vr, value in zip(vrs, values):
+                self._settable(vr, kind).setter(value)
+        except Exception as err:
+            _reported(self, call, err)
+
+    def _settable(self, vr: int, kind: type):
+        var = self._variable(vr, kind)
+        if var.setter is None:
+            fail(self, f"{self.instance_name}: the {kind.__name__} variable {var.name} cannot be set", TypeError)
+        return var
 
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
         self.time = start_time

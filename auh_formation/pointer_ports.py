@@ -83,33 +83,48 @@ class PointerOutput:
 class PointerInput:
     """Three Integer inputs ``<name>.base.lo/.base.hi/.size`` through which a master hands over a buffer.
 
-    ``values`` holds ``[lo, hi, size]`` (a list, so it can be part of the FMU state).
+    ``values`` holds ``[lo, hi, size]`` (a list, so it can be part of the FMU state). The view
+    of the buffer is worked out again only after one of the three was set: a slave asks for it
+    at every doStep.
     """
 
     def __init__(self, slave, name: str, count: int, description: str):
         self.name, self.count, self.values = name, count, [0, 0, 0]
-        self._view, self._key = None, None
+        self._view, self._stale = None, True
         inp = Fmi2Causality.input
         for i, (suffix, text) in enumerate((("base.lo", "lower 32 bits of the address (OSMP binary variable; 0 = "
                                                          "use the Real ports)"),
                                             ("base.hi", "upper 32 bits of the address"),
                                             ("size", f"size in bytes, 0 or {8 * count} (0 = use the Real ports)"))):
             _integer(slave, f"{name}.{suffix}", inp, f"{description}: {text}", lambda i=i: self.values[i],
-                     lambda v, i=i: self.values.__setitem__(i, int(v)))
+                     lambda v, i=i: self._set(i, v))
+
+    def _set(self, i: int, value) -> None:
+        self.values[i] = int(value)
+        self._stale = True
 
     def view(self) -> np.ndarray | None:
         """The master's buffer as a float64 array of ``count`` values, or ``None`` if not in use.
 
         Raises :class:`ValueError` (one line, naming the variable and the fix) for a size
-        that is neither 0 nor ``8 count`` bytes.
+        that is neither 0 nor ``8 count`` bytes (at every call, until the size is fixed).
         """
-        lo, hi, size = self.values
-        address = join_address(lo, hi)
-        if size == 0 or address == 0:
-            return None
-        if size != 8 * self.count:
-            raise ValueError(f"{self.name}.size: {size} bytes, expected {8 * self.count} (6 x q float64) or 0 "
-                             "to use the Real ports")
-        if self._key != (address, size):
-            self._view, self._key = float64_view(address, size), (address, size)
+        if self._stale:
+            lo, hi, size = self.values
+            address = join_address(lo, hi)
+            if size != 0 and address != 0 and size != 8 * self.count:
+                raise ValueError(f"{self.name}.size: {size} bytes, expected {8 * self.count} ({self.count} float64) "
+                                 "or 0 to use the Real ports")
+            self._view = None if size == 0 or address == 0 else float64_view(address, size)
+            self._stale = False
         return self._view
+
+    def read_into(self, *arrays: np.ndarray) -> None:
+        """Copy the master's buffer, when one is in use, into ``arrays`` (the Real ports it stands
+        for, in order), so that the ports, and the FMU state, hold the values the step uses."""
+        view = self.view()
+        if view is not None:
+            start = 0
+            for array in arrays:
+                array[:] = view[start:start + array.size]
+                start += array.size

@@ -7,6 +7,7 @@ the Real ports (the declaration switched off): every recorded value equal, bit f
 no ``W_sum`` Real value set once attached.
 """
 
+import collections
 import tomllib
 
 import numpy as np
@@ -34,26 +35,27 @@ def scenario_file(tmp_path, algorithm: str, trigger: dict):
 
 
 def counted_run(path, out_dir, monkeypatch):
-    """Run a scenario; returns its results table and the number of fmi2SetReal calls on W_sum ports."""
-    calls = []
+    """Run a scenario; returns its results table and the fmi2SetReal calls per block (its first variable)."""
+    calls = collections.Counter()
     real_set = RealBlock.set
 
     def counting_set(block, t, values=None):
-        if block.names[0].startswith("W_sum"):
-            calls.append(t)
+        calls[block.names[0]] += 1
         real_set(block, t, values)
 
     monkeypatch.setattr(RealBlock, "set", counting_set)
     result = run_scenario(path, out_dir)
     monkeypatch.setattr(RealBlock, "set", real_set)
     assert result.summary["error"] is None, result.summary["error"]
-    return result.table(), len(calls)
+    return result.table(), calls
 
 
 def test_formation_declares_the_pointer_variables(tmp_path):
     form = prepare(load_scenario(scenario_file(tmp_path, "jacobi", {})))
     assert [c.binary for c in form.structure.function_inputs] == ["W_hat", "W_hat"]
     assert [c.binary for c in form.structure.function_outputs] == ["W_sum", "W_sum"]
+    assert [(c.source_binary, c.target_binary) for c in form.structure.connections] == \
+        [(None, "reference"), (None, "eta"), ("tau", "tau")] * 2
 
 
 @pytest.mark.parametrize(
@@ -67,12 +69,22 @@ def test_formation_declares_the_pointer_variables(tmp_path):
     ids=["gauss-seidel", "jacobi", "gauss-seidel-triggered", "jacobi-triggered"],
 )
 def test_pointer_exchange_equals_the_real_ports(tmp_path, monkeypatch, algorithm, trigger):
+    """The weights and the per-step signals (reference, eta, tau) through the pointers: the same
+    table bit for bit, and no fmi2SetReal once the run steps (the inputs are set once, in
+    Initialization Mode; W_sum not at all)."""
     path = scenario_file(tmp_path, algorithm, trigger)
+    steps = load_scenario(path).steps
     pointer, pointer_sets = counted_run(path, tmp_path / "pointer", monkeypatch)
     with monkeypatch.context() as m:
         m.setattr(formation_structure, "BINARY", ("no_such_binary", "no_such_binary"))  # -> the Real ports
+        m.setattr(formation_structure, "SIGNAL_BINARY", {"controller": ("none",) * 3, "plant": ("none",)})
         real, real_sets = counted_run(path, tmp_path / "real", monkeypatch)
-    assert pointer_sets == 0 and real_sets > 0, (pointer_sets, real_sets)
+    assert pointer_sets["W_sum[1,1]"] == 0 and real_sets["W_sum[1,1]"] > 0, (pointer_sets, real_sets)
+    # per agent, pointers: one set of each input block at initialization; Real ports: the controller's
+    # inputs in one block (eta_d, eta_d_dot, eta) and the plant's tau, set at every step
+    assert {first: pointer_sets[first] for first in ("eta_d[1]", "eta[1]", "tau[1]")} == \
+        {"eta_d[1]": 2, "eta[1]": 2, "tau[1]": 2}, pointer_sets
+    assert real_sets["eta_d[1]"] == real_sets["tau[1]"] == 2 * (steps + 1) and not real_sets["eta[1]"], real_sets
     assert list(pointer) == list(real)
     for name in real:
         np.testing.assert_array_equal(pointer[name], real[name], err_msg=name)
@@ -119,18 +131,23 @@ def test_setting_outputs_with_inputs_is_refused(instance):
 
 
 @pytest.mark.fmu
-@pytest.mark.parametrize("side", ["input", "output"])
+@pytest.mark.parametrize("side", ["function input", "function output", "connection source", "connection target"])
 def test_a_binary_variable_the_fmu_lacks_is_a_structure_error(fmus, side):
     from orchestrator.master.algorithm import FixedStepAlgorithm
     from orchestrator.master.execution import Execution
     from orchestrator.master.functions import VectorSum
-    from orchestrator.master.structure import FunctionInput, FunctionOutput, Simulator, StructureError, SystemStructure
+    from orchestrator.master.structure import (Connection, FunctionInput, FunctionOutput, Simulator, StructureError,
+                                               SystemStructure)
 
-    eta, tau = tuple(f"eta[{i}]" for i in range(1, 7)), tuple(f"tau[{i}]" for i in range(1, 7))
+    eta, tau_ext = tuple(f"eta[{i}]" for i in range(1, 7)), tuple(f"tau_ext[{i}]" for i in range(1, 7))
     structure = SystemStructure(
-        [Simulator("plant", fmus["auh_plant"])], functions=[VectorSum("sum", 1, 6)],
-        function_inputs=[FunctionInput("plant", eta, "sum", "in[0]", binary="eta" if side == "input" else None)],
-        function_outputs=[FunctionOutput("sum", "out", "plant", tau, binary="tau" if side == "output" else None)])
+        [Simulator("plant", fmus["auh_plant"]), Simulator("other", fmus["auh_plant"])],
+        connections=[Connection("other", eta, "plant", tau_ext, source_binary="eta" if side == "connection source"
+                                else None, target_binary="tau_ext" if side == "connection target" else None)],
+        functions=[VectorSum("sum", 1, 6)],
+        function_inputs=[FunctionInput("plant", eta, "sum", "in[0]", binary="eta" if side == "function input" else None)],
+        function_outputs=[FunctionOutput("sum", "out", "plant", tau_ext,
+                                         binary="tau_ext" if side == "function output" else None)])
     with Execution(structure, FixedStepAlgorithm(0.01)) as execution:
-        with pytest.raises(StructureError, match=r"plant: no binary variable (eta|tau)\.base\.lo"):
+        with pytest.raises(StructureError, match=r"(plant|other): no binary variable (eta|tau_ext)\.base\.lo"):
             execution.initialize()

@@ -401,18 +401,19 @@ def interrupt_after_a_case(cmd: list[str], out: Path, whole_group: bool = False)
 
 @pytest.mark.scenario
 def test_interrupt_then_resume(tmp_path):
-    # 16 short cases: the interrupt lands after the first summary, and however late it is handled
-    # (a busy machine), cases of the sweep are still to run (with 4 of them it once came after all)
-    path = write(tmp_path, SWEEP.replace("runs = 2", "runs = 8"))
-    reference = tmp_path / "reference"
-    assert main(["sweep", str(path), "--out", str(reference), "--workers", "2", "--no-plots"]) == 1  # failed cases
-    out = tmp_path / "out"
+    # cases of 5 s simulated: the interrupt, sent once the first case's summary is written, lands while
+    # a later case still runs (with 0.5 s cases the worker had sometimes finished them all by then)
+    path = write(tmp_path, SWEEP.replace('"simulation.stop_time" = 0.5', '"simulation.stop_time" = 5.0'))
+    out, reference = tmp_path / "out", tmp_path / "reference"
     cmd = [str(BIN / "auh-formation"), "sweep", str(path), "--out", str(out), "--workers", "1", "--no-plots"]
+    done = subprocess.run([*cmd[:4], str(reference), "--workers", "2", "--no-plots"], capture_output=True, text=True,
+                          timeout=600)
+    assert done.returncode == 1, done.stderr  # two cases fail
     returncode, stderr = interrupt_after_a_case(cmd, out)
     assert returncode == 1, stderr
     rows = read_csv(out / "campaign.csv")
     finished = [r for r in rows if r["status"] in ("ok", "failed")]
-    assert 1 <= len(finished) < 16 and {r["status"] for r in rows} >= {"interrupted"}
+    assert 1 <= len(finished) < 4 and {r["status"] for r in rows} >= {"interrupted"}, stderr
     before = {r["id"]: r["wall_time"] for r in finished}
 
     # a changed sweep file is refused

@@ -6,6 +6,7 @@ steps as the same values written to the ``W_sum[j,k]`` Real ports.
 """
 
 import ctypes
+import sys
 
 import numpy as np
 import pytest
@@ -177,19 +178,6 @@ def test_a_row_of_the_masters_sum_matrix_serves_as_the_buffer(fmus):
 
 
 @pytest.mark.fmu
-def test_a_wrong_buffer_size_fails_the_step_with_a_message(fmus):
-    slave = controller(fmus, "bad_size")
-    try:
-        shared = BinaryBlock(slave, "W_sum", 6 * Q)
-        shared.attach(0.0)
-        shared._set((*split_address(shared.values.ctypes.data), 8 * Q), 0.0)  # one row only
-        with pytest.raises(SimulationError, match=r"W_sum\.size: 1600 bytes, expected 9600"):
-            slave.do_step(0.0, H)
-    finally:
-        slave.close()
-
-
-@pytest.mark.fmu
 def test_other_hosts_see_standard_integer_variables(fmus):
     md = read_model_description(str(fmus["formation_controller"]))
     variables = {v.name: v for v in md.modelVariables}
@@ -213,9 +201,98 @@ def test_integer_reads_follow_the_values_and_refuse_a_real(fmus):
             slave.do_step(k * H, H)
             seen.append(counter((k + 1) * H))
         assert seen == [1, 2, 3, 4]  # adaptive: every step moves the weights in use
-        tau = slave.reference("tau[1]")
-        ints = (ctypes.c_int * 1)()
-        status = slave.fmu.dll.fmi2GetInteger(slave.component, (ctypes.c_uint * 1)(tau), 1, ints)
-        assert status > 1
+    finally:
+        slave.close()
+
+
+def _wrong_call(slave, call: str) -> int:
+    """A status of ``call`` on a variable of another type, or on an output that cannot be set."""
+    dll, c = slave.fmu.dll, slave.component
+    real = (ctypes.c_uint * 1)(slave.reference("tau[1]"))
+    output = (ctypes.c_uint * 1)(slave.reference("W_hat.base.lo"))
+    ints, strings = (ctypes.c_int * 1)(), (ctypes.c_char_p * 1)()
+    return {
+        "fmi2GetInteger": lambda: dll.fmi2GetInteger(c, real, 1, ints),
+        "fmi2GetBoolean": lambda: dll.fmi2GetBoolean(c, real, 1, ints),
+        "fmi2GetString": lambda: dll.fmi2GetString(c, real, 1, strings),
+        "fmi2SetInteger": lambda: dll.fmi2SetInteger(c, output, 1, ints),
+        "fmi2SetBoolean": lambda: dll.fmi2SetBoolean(c, real, 1, ints),
+        "fmi2SetString": lambda: dll.fmi2SetString(c, real, 1, (ctypes.c_char_p * 1)(b"x")),
+        "fmi2GetReal": lambda: dll.fmi2GetReal(c, output, 1, (ctypes.c_double * 1)()),
+    }[call]()
+
+
+@pytest.mark.fmu
+@pytest.mark.parametrize("call", ["fmi2GetInteger", "fmi2GetBoolean", "fmi2GetString", "fmi2SetInteger",
+                                  "fmi2SetBoolean", "fmi2SetString", "fmi2GetReal"])
+def test_a_refused_accessor_call_is_an_error_that_keeps_the_slave_class_alive(fmus, call):
+    """pythonfmu (0.7) releases the slave and its class once too often after a Python exception
+    (once in the call, once in fmi2FreeInstance); unbalanced, each such call cost the class one
+    reference until a later garbage collection crashed the interpreter. Every accessor raises
+    through ``fmi_ports.fail``, which keeps one of each, so the count never falls."""
+    import gc
+
+    gc.collect()  # instances of earlier tests, gone before the count
+    cls = sys.modules["formation_controller_fmu"].FormationController  # the FMU's own copy of the slave
+    before = sys.getrefcount(cls)
+    slave = controller(fmus, f"refused_{call}")
+    try:
+        assert _wrong_call(slave, call) > 1
+        assert any("valueReference" in m or "cannot be set" in m for _, m in slave.messages), slave.messages
+    finally:
+        slave.close()
+    gc.collect()
+    assert sys.getrefcount(cls) >= before
+
+
+def plant(fmus, name: str) -> Slave:
+    path = fmus["auh_plant"]
+    slave = Slave(name, read_model_description(str(path)), unpack(path))
+    slave.instantiate()
+    slave.setup(0.0)
+    slave.set_parameters({"nu0[1]": 0.5, "nu0[6]": 0.1}, 0.0)
+    slave.enter_initialization(0.0)
+    slave.exit_initialization(0.0)
+    return slave
+
+
+TAU = [f"tau[{i}]" for i in range(1, 7)]
+STATE = [f"{v}[{i}]" for v in ("eta", "nu") for i in range(1, 7)]
+
+
+@pytest.mark.fmu
+def test_plant_tau_through_the_pointer_equals_the_real_ports(fmus):
+    """The plant's ``tau.base.*`` input: the master's buffer, read at each doStep, gives the same
+    states as fmi2SetReal of the same loads, and the ``tau`` ports then hold what the step used."""
+    by_pointer, by_ports = plant(fmus, "pointer"), plant(fmus, "ports")
+    try:
+        shared = BinaryBlock(by_pointer, "tau", 6)
+        shared.attach(0.0)
+        for k in range(20):
+            loads = np.array([200.0, -40.0 * k, 10.0, 1.0, -2.0, 3.0 + k])
+            shared.values[:] = loads
+            by_ports.block(TAU).set(k * H, loads)
+            for slave in (by_pointer, by_ports):
+                slave.do_step(k * H, H)
+            assert_array_equal(by_pointer.block(STATE).get((k + 1) * H), by_ports.block(STATE).get((k + 1) * H))
+            assert_array_equal(by_pointer.block(TAU).get((k + 1) * H), loads)
+    finally:
+        by_pointer.close()
+        by_ports.close()
+
+
+@pytest.mark.fmu
+@pytest.mark.parametrize("fmu, prefix, count, size, message", [
+    ("controller", "W_sum", 6 * Q, 8 * Q, r"W_sum\.size: 1600 bytes, expected 9600"),  # one row only
+    ("plant", "tau", 6, 40, r"tau\.size: 40 bytes, expected 48 \(6 float64\)"),
+])
+def test_a_wrong_buffer_size_fails_the_step_with_a_message(fmus, fmu, prefix, count, size, message):
+    slave = {"controller": controller, "plant": plant}[fmu](fmus, f"bad_{prefix}")
+    try:
+        shared = BinaryBlock(slave, prefix, count)
+        shared.attach(0.0)
+        shared._set((*split_address(shared.values.ctypes.data), size), 0.0)
+        with pytest.raises(SimulationError, match=message):
+            slave.do_step(0.0, H)
     finally:
         slave.close()

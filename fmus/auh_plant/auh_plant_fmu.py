@@ -25,6 +25,7 @@ from auh_formation.fmi_ports import (
 )
 from auh_formation.kinematics import THETA_LIMIT
 from auh_formation.plant import plant_from_parameters
+from auh_formation.pointer_ports import PointerInput
 from auh_formation.vehicles import PARAMETER_INFO, VECTOR_FIELDS, Vehicle, vehicle
 
 
@@ -74,6 +75,9 @@ class AuhPlant(PortSlave):
         self.a_d = ports.vector("a_d", np.zeros(6), OUTPUT, ACCELERATION_UNITS,
                                 "disturbance as an earth-frame acceleration J M^-1 (tau_d + tau_ext): what a DO estimates",
                                 DOF_NAMES, refresh=self._refresh)
+        # OSMP-style pointer input (auh_formation.pointer_ports): a master in this process hands over
+        # its buffer of tau once, copied into the tau ports at each doStep (no fmi2SetReal per step)
+        self.tau_pointer = PointerInput(self, "tau", 6, "tau from the master's float64 buffer (order of the tau[i] ports)")
         self.model = None
         self.x = np.zeros(12)
         self._stale = True
@@ -86,6 +90,11 @@ class AuhPlant(PortSlave):
         self._publish()
 
     def do_step(self, current_time, step_size):
+        try:
+            self.tau_pointer.read_into(self.tau)
+        except ValueError as err:  # a wrong buffer size
+            self.log(f"{self.instance_name}: {err}; the step was not taken", Fmi2Status.error)
+            return False
         # in Python floats: the same sums as numpy's, and inf + -inf gives nan without numpy's RuntimeWarning
         load = [a + b for a, b in zip(self.tau.tolist(), self.tau_ext.tolist())]
         if not math.isfinite(sum(load)):  # one cheap test of both inputs; find the culprit only if it fails

@@ -17,6 +17,10 @@ process, so 1,200 values need no per-value boxing:
   inputs. Size 0 or a null address (the default) means the Real ports, so every other host
   is unaffected. The pointer inputs are not part of the FMU state (an address is not a value).
 
+The per-step signals have the same path: the inputs ``reference.*`` (``eta_d`` then
+``eta_d_dot``, 12 float64) and ``eta.*`` (6), copied into their Real ports at the start of each
+fmi2DoStep, and the output ``tau.*`` (the ``tau`` ports' own buffer).
+
 With event triggering on (``trigger_abs`` or ``trigger_rel`` > 0) the ``W_hat`` outputs
 carry the last broadcast weights ``W_b`` (:mod:`auh_formation.broadcast`).
 """
@@ -112,6 +116,11 @@ class FormationController(PortSlave):
         PointerOutput(self, "W_hat", self.W_hat, "W_hat as one float64 buffer (order of the W_hat[j,k] ports)")
         self.W_sum_pointer = PointerInput(self, "W_sum", 6 * nodes,
                                           "W_sum from the master's float64 buffer (order of the W_sum[j,k] ports)")
+        # the per-step signals have the same path (issue 12: no fmi2SetReal / fmi2GetReal per step)
+        self.reference_pointer = PointerInput(self, "reference", 12,
+                                              "eta_d then eta_d_dot from the master's float64 buffer")
+        self.eta_pointer = PointerInput(self, "eta", 6, "eta from the master's float64 buffer")
+        PointerOutput(self, "tau", self.tau, "tau as one float64 buffer (order of the tau[i] ports)")
         self.core = None
         self.trigger = None  # EventTrigger, or None without triggering
         self._stale = False
@@ -132,6 +141,8 @@ class FormationController(PortSlave):
         core = self.core
         was_adapting, was_violated = core.mode, self.funnel_violation
         try:
+            self.reference_pointer.read_into(self.eta_d, self.eta_d_dot)
+            self.eta_pointer.read_into(self.eta)
             shared = self.W_sum_pointer.view()  # the master's buffer, or None: the Real ports
             W_sum = self.W_sum if shared is None else shared.reshape(self.W_sum.shape)
             tau = core.step(current_time, step_size, self.eta, self.eta_d, self.eta_d_dot, W_sum, self.degree)

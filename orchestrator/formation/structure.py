@@ -79,6 +79,10 @@ REVISION = "broadcasts"
 #: (auh_formation.pointer_ports); the master uses them within its process when the FMU has them.
 BINARY = ("W_hat", "W_sum")
 
+#: The same for the per-step signals: the controller's inputs ``reference`` (eta_d, eta_d_dot) and
+#: ``eta`` and its output ``tau``, and the plant's input ``tau`` (no fmi2SetReal / fmi2GetReal per step).
+SIGNAL_BINARY = {"controller": ("reference", "eta", "tau"), "plant": ("tau",)}
+
 
 def vector(name: str, n: int = DOF) -> list[str]:
     return [f"{name}[{i + 1}]" for i in range(n)]
@@ -243,6 +247,8 @@ def formation(scenario: Scenario, fmus: dict[str, Path], descriptions: dict, run
                                                                    "leader.parameters"))
     simulators, agents, connections = [], [], []
     roles = {"leader": "leader"}
+    reference, eta_in, tau_out = (pointer_prefix(descriptions["controller"], p) for p in SIGNAL_BINARY["controller"])
+    (tau_in,) = (pointer_prefix(descriptions["plant"], p) for p in SIGNAL_BINARY["plant"])
     for i, agent in enumerate(scenario.agents):
         plant, ctrl = f"{agent.name}_plant", f"{agent.name}_controller"
         plant_values = {**scenario.plant_parameters, **agent.plant_parameters, "eta0": agent.eta0.tolist(),
@@ -264,9 +270,10 @@ def formation(scenario: Scenario, fmus: dict[str, Path], descriptions: dict, run
         roles.update({plant: "plant", ctrl: "controller"})
         connections += [
             Connection("leader", tuple(vector("eta_d") + vector("eta_d_dot")), ctrl,
-                       tuple(vector("eta_d") + vector("eta_d_dot"))),
-            Connection(plant, tuple(vector("eta")), ctrl, tuple(vector("eta"))),
-            Connection(ctrl, tuple(vector("tau")), plant, tuple(vector("tau"))),
+                       tuple(vector("eta_d") + vector("eta_d_dot")), target_binary=reference),
+            Connection(plant, tuple(vector("eta")), ctrl, tuple(vector("eta")), target_binary=eta_in),
+            Connection(ctrl, tuple(vector("tau")), plant, tuple(vector("tau")), source_binary=tau_out,
+                       target_binary=tau_in),
         ]
         agents.append(AgentInstances(agent.name, plant, ctrl, agent.offset.copy()))
     structure = SystemStructure(simulators + [leader], connections)

@@ -6,7 +6,9 @@ Time is ``t_k = start + k h`` (no accumulated drift). Each macro step ``k``:
    ``t_k``; a connection with a revision counter only when the counter moved), calculate,
    and write the outputs that changed. Every function sees the outputs of the same instant.
    A connection declared ``binary`` (OSMP-style pointer variables) moves the values through
-   the FMU's buffer or the port's own (attached once) instead of fmi2GetReal / fmi2SetReal.
+   the FMU's buffer or the port's own (attached once) instead of fmi2GetReal / fmi2SetReal;
+   so do connections between simulators that declare ``source_binary`` / ``target_binary``
+   (a target's buffer is attached at its first step; Initialization Mode uses the Real variables).
 2. **Stepping**:
 
    * ``jacobi``: every simulator reads its inputs (the outputs at ``t_k``), then all step;
@@ -44,6 +46,29 @@ class _Inputs:
         for source, part in self.sources:
             values[part] = source.get(t)
         self.target.set(t)
+
+    propagate = __call__
+
+
+class _BinaryInput:
+    """One connection into an OSMP binary input of its target (a :class:`BinaryBlock` with its own
+    buffer): while stepping, the values are copied into that buffer, whose address the target got
+    at the first step and reads at each doStep, so nothing is set through FMI. :meth:`propagate`
+    (Initialization Mode, where the FMU reads its Real inputs) sets the Real variables ``real``.
+    """
+
+    def __init__(self, source, target: BinaryBlock, real: RealBlock):
+        self.source, self.target, self.real = source, target, real
+        self.attached = False
+
+    def __call__(self, t: float) -> None:
+        if not self.attached:
+            self.target.attach(t)
+            self.attached = True
+        self.target.values[:] = self.source.get(t)
+
+    def propagate(self, t: float) -> None:
+        self.real.set(t, self.source.get(t))
 
 
 class _FunctionInput:
@@ -141,7 +166,7 @@ class FixedStepAlgorithm:
         def binary(name, prefix, variables, values=None):
             return binary_block(slaves[name], prefix, list(variables), values)
 
-        self.incoming = resolve_connections(structure, block, slaves)
+        self.incoming = resolve_connections(structure, block, slaves, binary)
         self.functions = resolve_functions(structure, block, lambda name, variable: slaves[name].integer_reader(variable),
                                            binary)
 
@@ -156,18 +181,30 @@ class FixedStepAlgorithm:
         step_simulators(self.method, self.order, self.incoming, self.slaves, t, self.h)
 
 
-def resolve_connections(structure: SystemStructure, block, targets) -> dict[str, list[_Inputs]]:
-    """The inputs of each simulator of ``targets`` (a list of one :class:`_Inputs`, or empty), from
-    the structure's connections in their order (``block`` as in :func:`resolve_functions`)."""
+def resolve_connections(structure: SystemStructure, block, targets, binary=None) -> dict[str, list]:
+    """The transfers into each simulator of ``targets``, from the structure's connections in their
+    order: one :class:`_Inputs` of all the Real ones (one fmi2SetReal) and a :class:`_BinaryInput`
+    per connection into a binary input. ``block`` as in :func:`resolve_functions`; ``binary(simulator,
+    prefix, variables)`` as there, None (or an answer None) keeping a connection's Real variables."""
+    def pointer(simulator, prefix, variables):
+        return binary(simulator, prefix, variables) if prefix and binary is not None else None
+
     incoming = {}
     for name in targets:
-        sources, variables = [], []
+        sources, variables, binaries = [], [], []
         for c in structure.connections:
-            if c.target == name:
-                sources.append((block(c.source, c.source_variables),
-                                slice(len(variables), len(variables) + len(c.target_variables))))
-                variables += c.target_variables
-        incoming[name] = [_Inputs(sources, block(name, variables))] if sources else []
+            if c.target != name:
+                continue
+            source = pointer(c.source, c.source_binary, c.source_variables)
+            if source is None:
+                source = block(c.source, c.source_variables)
+            target = pointer(name, c.target_binary, c.target_variables)
+            if target is not None:
+                binaries.append(_BinaryInput(source, target, block(name, c.target_variables)))
+                continue
+            sources.append((source, slice(len(variables), len(variables) + len(c.target_variables))))
+            variables += c.target_variables
+        incoming[name] = ([_Inputs(sources, block(name, variables))] if sources else []) + binaries
     return incoming
 
 
@@ -175,7 +212,7 @@ def propagate(order: list[str], incoming: dict, t: float) -> None:
     """Every transfer once, in stepping order (Initialization Mode)."""
     for name in order:
         for transfer in incoming[name]:
-            transfer(t)
+            transfer.propagate(t)
 
 
 def resolve_functions(structure: SystemStructure, block, integer, binary=None) -> list[tuple]:

@@ -316,7 +316,10 @@ class _Partition:
                 return self.block(simulator, variables)
             return SharedBlock(by_key[(simulator, tuple(variables), "Real")], clock, lambda: None, data)
 
-        self.incoming = resolve_connections(self.structure, block, self.order)
+        def binary(simulator, prefix, variables):  # a pointer is valid in its own process only
+            return binary_block(self.slaves[simulator], prefix, list(variables)) if simulator in self.slaves else None
+
+        self.incoming = resolve_connections(self.structure, block, self.order, binary)
         self.publishers, self.inputs = [], []
         for e in entries:
             if e.owner != owner:
@@ -782,6 +785,7 @@ class ParallelExecution(ExecutionBase):
             if self.owner[c.source] != self.owner[c.target]:
                 entry = self._declare(c.source, c.source_variables, "Real")
                 entry.slots, entry.ungated, entry.every = 2, True, 1
+                entry.binary = entry.binary or c.source_binary  # the owner reads its FMU through it
         for c in self.structure.function_inputs:
             if self.owner[c.source] != MASTER:
                 entry = self._declare(c.source, c.source_variables, "Real")

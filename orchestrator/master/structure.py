@@ -34,12 +34,23 @@ class Simulator:
 
 @dataclass(frozen=True)
 class Connection:
-    """Each step, ``source.source_variables`` are copied to ``target.target_variables``."""
+    """Each step, ``source.source_variables`` are copied to ``target.target_variables``.
+
+    ``source_binary`` and ``target_binary`` optionally name OSMP-style binary variables (as
+    ``binary`` of :class:`FunctionInput`) standing for exactly these variables, in this order:
+    the master then reads the source's buffer instead of calling fmi2GetReal, and hands the
+    target the address of a buffer of its own at the first step, writing the values into it
+    before each doStep instead of calling fmi2SetReal (in Initialization Mode, and for hosts in
+    another process, the Real variables carry them). A target reads a binary input at doStep
+    only, so it must not feed an output through directly.
+    """
 
     source: str
     source_variables: tuple[str, ...]
     target: str
     target_variables: tuple[str, ...]
+    source_binary: str | None = None
+    target_binary: str | None = None
 
 
 @dataclass(frozen=True)

@@ -26,7 +26,9 @@ INTRO = {
         "([vehicles.md](../vehicles.md)). Outputs the pose, the velocity and diagnostics: the true lumped uncertainty "
         "`F` of the paper's eq. 3 and the applied disturbance. Near `theta = +-90 deg` (parameter `theta_limit`) and on "
         "any non-finite state or input a step returns fmi2Discard with an error message; the outputs keep their last "
-        "valid values.",
+        "valid values. A master in the same process may hand over its buffer of `tau` through the ASAM OSMP-style "
+        "Integer inputs `tau.base.lo`, `tau.base.hi`, `tau.size` (48 bytes; 0, the default: the Real ports): each "
+        "doStep then copies it into the `tau` ports first.",
     ),
     "formation_controller": (
         "Formation controller",
@@ -45,7 +47,9 @@ INTRO = {
         "buffer with the weights in the order of the `W_hat[j,k]` ports, valid until the next doStep or free; writing "
         "the address and size (8 x 6q bytes) of the master's own neighbour-sum buffer to the Integer inputs "
         "`W_sum.base.lo`, `W_sum.base.hi`, `W_sum.size` makes each doStep read `W_sum` from there instead of the "
-        "`W_sum[j,k]` Real inputs (size 0, the default: the Real ports; `orchestrator.master.slave.BinaryBlock`).",
+        "`W_sum[j,k]` Real inputs (size 0, the default: the Real ports; `orchestrator.master.slave.BinaryBlock`). "
+        "The per-step signals have the same path: the inputs `reference.*` (a buffer of `eta_d` then `eta_d_dot`, 12 "
+        "float64) and `eta.*` (6), copied into their Real ports at the start of each doStep, and the output `tau.*`.",
     ),
     "leader": (
         "Virtual leader",

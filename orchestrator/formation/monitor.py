@@ -23,13 +23,17 @@ class ErrorMaxima:
         self.max_after_tf = np.zeros((n, 6))
         self.max_after_tb = np.zeros((n, 6))
         self.t_f, self.t_b = np.asarray(t_f, float), np.asarray(t_b, float)
+        self._e = np.zeros((n, 6))
         # per phase: its maxima, its start per agent, and the first and last start (a float
         # comparison per step decides whether none, some or all agents are in the phase)
         self._phases = [(maxima, start, float(start.min(initial=np.inf)), float(start.max(initial=-np.inf)))
                         for maxima, start in ((self.max_after_tf, self.t_f), (self.max_after_tb, self.t_b))]
 
     def update(self, t: float, eta: np.ndarray, eta_d: np.ndarray) -> None:
-        e = np.abs(eta - eta_d - self.offsets)
+        e = self._e  # in place: this runs at every step
+        np.subtract(eta, eta_d, out=e)
+        np.subtract(e, self.offsets, out=e)
+        np.abs(e, out=e)
         np.maximum(self.max_all, e, out=self.max_all)
         for maxima, start, first, last in self._phases:
             if t > last:

@@ -388,16 +388,16 @@ class BinaryBlock:
         """The FMU's buffer as a read-only float64 view of ``count`` values (outputs)."""
         slave = self.slave
         if self.version != slave.version:
-            ints = slave.integers(t)
-            lo, hi, size = (ints[i] for i in self._indices)
-            if (join_address(lo, hi), size) != self._key:
-                address = join_address(lo, hi)
+            ints, (i, j, k) = slave.integers(t), self._indices
+            key = (ints[i], ints[j], ints[k])  # lo, hi, size: read every step, a new view only when they move
+            if key != self._key:
+                address, size = join_address(key[0], key[1]), key[2]
                 if address == 0 or size != 8 * self.count:
                     raise SimulationError(f"{slave.name}.{self.name}: the FMU published address {address:#x} and "
                                           f"{size} bytes, expected {8 * self.count} bytes", slave.name, t)
                 self.values = float64_view(address, size)
                 self.values.flags.writeable = False  # the FMU's memory: read only
-                self._key = (address, size)
+                self._key = key
             check_finite(slave.name, self.names, self.values, t)  # as RealBlock.get
             self.version = slave.version
         return self.values

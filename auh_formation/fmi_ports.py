@@ -366,9 +366,17 @@ def _encode(value, arrays: list, seen: dict, path: str):
         return {"t": "v", "v": value}
     if isinstance(value, _OPAQUE) or callable(value) and not hasattr(value, "__dict__"):
         return {"t": "f"}
-    if id(value) in seen:  # the same object again: kept shared by the template
-        return {"t": "r"}
-    seen[id(value)] = value
+    if id(value) in seen:  # the same object again: a reference to its first occurrence
+        return {"t": "r", "n": seen[id(value)][0]}
+    n = len(seen)
+    seen[id(value)] = (n, value)  # (the value kept alive: its id stays unique)
+    node = _encode_new(value, arrays, seen, path)
+    node["n"] = n
+    return node
+
+
+def _encode_new(value, arrays: list, seen: dict, path: str) -> dict:
+    """:func:`_encode` of the first occurrence of an array, a container or an object."""
     if isinstance(value, (np.ndarray, np.generic)):
         array = np.asarray(value)
         if array.dtype.hasobject:
@@ -386,13 +394,37 @@ def _encode(value, arrays: list, seen: dict, path: str):
     raise StateError(f"{path}: cannot serialise a {type(value).__name__}")
 
 
-def _restore(template, node, arrays: list, path: str):
-    """``template`` with the values of ``node`` (its type, shape and structure checked)."""
+def _restore(template, node, arrays: list, path: str, memo: dict | None = None):
+    """``template`` with the values of ``node`` (its type, shape and structure checked).
+
+    ``memo`` maps the number ``n`` of each array, container or object restored so far to the
+    restored object, so that a reference (``"r"``) restores the sender's sharing: the object
+    of its first occurrence, not the receiver's object at that place.
+    """
     if not isinstance(node, dict) or "t" not in node:
         raise StateError(f"{path}: malformed node")
+    memo = {} if memo is None else memo
     kind = node["t"]
-    if kind in ("f", "r"):
+    if kind == "f":
         return template
+    if kind == "r":
+        n = node.get("n")
+        shared = memo.get(n, template) if type(n) is int else template  # (no "n": a state of an earlier version)
+        if type(shared) is not type(template):
+            raise StateError(f"{path}: expected a {type(template).__name__}, got a shared {type(shared).__name__}")
+        return shared
+    if isinstance(template, np.ndarray) or hasattr(template, "__dict__"):
+        if any(template is v for v in memo.values()):  # restored in place, and already restored once:
+            template = copy.copy(template)  # the receiver shares it where the sender did not
+    restored = _restore_new(template, node, arrays, path, memo)
+    if type(node.get("n")) is int:
+        memo[node["n"]] = restored
+    return restored
+
+
+def _restore_new(template, node, arrays: list, path: str, memo: dict):
+    """:func:`_restore` of a node that is not a reference."""
+    kind = node["t"]
     if kind == "v":
         value = node.get("v")
         if type(value) is not type(template):
@@ -416,7 +448,7 @@ def _restore(template, node, arrays: list, path: str):
         if not isinstance(template, list if kind == "l" else tuple) or not isinstance(items, list) \
                 or len(items) != len(template):
             raise StateError(f"{path}: expected a {type(template).__name__} of {_len(template)} items")
-        restored = [_restore(t, n, arrays, f"{path}[{i}]") for i, (t, n) in enumerate(zip(template, items))]
+        restored = [_restore(t, n, arrays, f"{path}[{i}]", memo) for i, (t, n) in enumerate(zip(template, items))]
         return restored if kind == "l" else tuple(restored)
     if kind == "d":
         keys = node.get("k")
@@ -425,16 +457,18 @@ def _restore(template, node, arrays: list, path: str):
             raise StateError(f"{path}: expected a dict of {_len(template)} items")
         out = {}
         for (key, value), key_node, value_node in zip(template.items(), keys, items):
-            if _restore(key, key_node, arrays, f"{path} key") != key:
+            if _restore(key, key_node, arrays, f"{path} key", memo) != key:
                 raise StateError(f"{path}: unexpected key")
-            out[key] = _restore(value, value_node, arrays, f"{path}[{key!r}]")
+            out[key] = _restore(value, value_node, arrays, f"{path}[{key!r}]", memo)
         return out
     if kind == "o":
         attributes = vars(template) if hasattr(template, "__dict__") else None
         if attributes is None or not isinstance(items, dict) or set(items) != set(attributes):
             raise StateError(f"{path}: expected a {type(template).__name__} with the same attributes")
+        if type(node.get("n")) is int:
+            memo[node["n"]] = template  # before its attributes: one of them may refer back to it
         for name in list(attributes):
-            attributes[name] = _restore(attributes[name], items[name], arrays, f"{path}.{name}")
+            attributes[name] = _restore(attributes[name], items[name], arrays, f"{path}.{name}", memo)
         return template
     raise StateError(f"{path}: unknown node type {kind!r}")
 

@@ -57,6 +57,41 @@ def test_round_trip_is_bit_exact_and_keeps_sharing():
     assert _flat(template) == _flat(_state(1.0))  # the template itself is not changed
 
 
+class _Holder:
+    pass
+
+
+def _holder(shared: bool, scale: float) -> _Holder:
+    h = _Holder()
+    h.a, h.arr, h.me = [scale, 2.0 * scale], np.arange(3.0) * scale, h
+    h.b, h.arr2 = (h.a, h.arr) if shared else (list(h.a), h.arr.copy())
+    return h
+
+
+@pytest.mark.parametrize("sender_shares, receiver_shares", [(True, False), (False, True), (True, True)])
+def test_a_restored_state_has_the_senders_sharing(sender_shares, receiver_shares):
+    """An object met a second time restores as the sender's first occurrence, not as the
+    receiver's object at that place: a sender sharing a list between two attributes and a
+    receiver holding two lists (a controller past t_f, whose beta is its funnel's final
+    values, restored into one before t_f) gave the receiver's values for the second."""
+    sender, receiver = _holder(sender_shares, 3.0), _holder(receiver_shares, 1.0)
+    restored = deserialize(serialize({".h": sender})).into({".h": receiver})[".h"]
+    assert restored.a == [3.0, 6.0] and restored.b == [3.0, 6.0]
+    assert_array_equal(restored.arr, [0.0, 3.0, 6.0])
+    assert_array_equal(restored.arr2, [0.0, 3.0, 6.0])
+    assert (restored.b is restored.a) == sender_shares and (restored.arr2 is restored.arr) == sender_shares
+    assert restored.me is restored  # a reference back to the object itself
+
+
+def test_a_reference_to_an_object_of_another_type_is_refused():
+    sender, receiver = _Holder(), _Holder()
+    sender.a = [1.0]
+    sender.b = sender.a
+    receiver.a, receiver.b = [0.0], np.zeros(1)
+    with pytest.raises(StateError, match="expected a ndarray, got a shared list"):
+        deserialize(serialize({".h": sender})).into({".h": receiver})
+
+
 def _zip(members: dict) -> bytes:
     buffer = io.BytesIO()
     with zipfile.ZipFile(buffer, "w", zipfile.ZIP_STORED) as z:

@@ -491,7 +491,7 @@ class PortSlave(Fmi2Slave):
         super().__init__(**kwargs)
         self.ports = PortMap(self)
         self.time = 0.0
-        self._integer_getters: dict[tuple[int, ...], list] = {}
+        self._getters: dict[tuple, list] = {}  # (variable class, value references) -> getters
         _LIVE.add(self)
 
     # Every accessor lets an exception out only through fail() (_reported): pythonfmu's C++ layer
@@ -509,16 +509,24 @@ class PortSlave(Fmi2Slave):
             _reported(self, "fmi2SetReal", err)
 
     def get_integer(self, vrs):
+        return self._get(vrs, Integer, int, "fmi2GetInteger")
+
+    def get_boolean(self, vrs):
+        return self._get(vrs, Boolean, bool, "fmi2GetBoolean")
+
+    def get_string(self, vrs):
+        return self._get(vrs, String, str, "fmi2GetString")
+
+    def _get(self, vrs, kind: type, convert, call: str) -> list:
         # a master reads the same Integers (counters, pointers) every step: pythonfmu's loop checks
         # each variable's type at every call, so the getters are looked up once per list
         try:
-            getters = self._integer_getters.get(tuple(vrs))
+            getters = self._getters.get((kind, tuple(vrs)))
             if getters is None:
-                getters = [self._variable(vr, Integer).getter for vr in vrs]
-                self._integer_getters[tuple(vrs)] = getters
-            return [int(get()) for get in getters]
+                getters = self._getters[(kind, tuple(vrs))] = [self._variable(vr, kind).getter for vr in vrs]
+            return [convert(get()) for get in getters]
         except Exception as err:
-            _reported(self, "fmi2GetInteger", err)
+            _reported(self, call, err)
 
     def _variable(self, vr: int, kind: type):
         """The variable ``vr`` if it is a ``kind`` (pythonfmu's variable class), else :func:`fail`."""
@@ -526,19 +534,6 @@ class PortSlave(Fmi2Slave):
         if not isinstance(var, kind):
             fail(self, f"{self.instance_name}: no {kind.__name__} variable with valueReference={vr}", TypeError)
         return var
-
-    # pythonfmu's own versions of the other accessors raise for a wrong reference without fail()
-    def get_boolean(self, vrs):
-        try:
-            return [bool(self._variable(vr, Boolean).getter()) for vr in vrs]
-        except Exception as err:
-            _reported(self, "fmi2GetBoolean", err)
-
-    def get_string(self, vrs):
-        try:
-            return [str(self._variable(vr, String).getter()) for vr in vrs]
-        except Exception as err:
-            _reported(self, "fmi2GetString", err)
 
     def set_integer(self, vrs, values):
         self._set(vrs, values, Integer, "fmi2SetInteger")

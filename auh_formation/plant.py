@@ -87,8 +87,12 @@ class PlantModel:
         (all written into it as literals, so a changed value finds another function); the
         model itself holds only data.
         """
+        return self._kernel(compile_rhs)
+
+    def _kernel(self, compile):
+        """``compile(*constants, k_u, theta_limit)``, looked up by the key of what it is built from."""
         k_u, limit, constants = self.uncertainty_gain, self.theta_limit, self._constants
-        return kernels.get(("plant rhs", key_of(constants), k_u, limit), lambda: compile_rhs(*constants, k_u, limit))
+        return kernels.get((compile.__name__, key_of(constants), k_u, limit), lambda: compile(*constants, k_u, limit))
 
     def _loads(self, t: float, tau) -> tuple[float, ...]:
         """``tau + k_d tau_d(t)`` as floats."""
@@ -118,10 +122,7 @@ class PlantModel:
         """
         tau_d = self._disturbance(t)
         extra = [d + e for d, e in zip(tau_d, np.asarray(tau_ext, float).tolist())]
-        k_u, limit, constants = self.uncertainty_gain, self.theta_limit, self._constants
-        diagnostics = kernels.get(("plant diagnostics", key_of(constants), k_u, limit),
-                                  lambda: compile_diagnostics(*constants, k_u, limit))
-        out = diagnostics(np.asarray(eta, float).tolist(), np.asarray(nu, float).tolist(), extra)
+        out = self._kernel(compile_diagnostics)(np.asarray(eta, float).tolist(), np.asarray(nu, float).tolist(), extra)
         return np.array(out[:6]), np.array(out[6:12]), np.array(tau_d), np.array(out[12:])
 
     def step(self, t: float, x: np.ndarray, tau, h: float, substeps: int = 1) -> np.ndarray:
@@ -214,14 +215,23 @@ def _preamble(theta_limit: float) -> list[str]:
 
 
 def pose_rate(x: tuple[str, ...]) -> list[str]:
-    """``J(eta) x`` (Fossen 2021, eq. 2.53: ``R_zyx`` on the first three, ``T_zyx`` on the last three)
-    as six expressions in the float names ``x``, reading the trigonometry of :func:`_preamble`."""
-    a, b, c, d, e, f = x
+    """``J(eta) x`` (Fossen 2021, eq. 2.53) as six expressions in the float names ``x``, reading the
+    trigonometry of :func:`_preamble`: :func:`rotation` of the first three, :func:`euler_rate` of the last."""
+    return rotation(x[:3]) + euler_rate(x[3:])
+
+
+def rotation(x: tuple[str, ...]) -> list[str]:
+    """``R_zyx(phi, theta, psi) x`` (Fossen 2021, eq. 2.18) as three expressions."""
+    a, b, c = x
     return [f"cpsi * cth * {a} + (-spsi * cphi + cpsi * sth * sphi) * {b} + (spsi * sphi + cpsi * cphi * sth) * {c}",
             f"spsi * cth * {a} + (cpsi * cphi + sphi * sth * spsi) * {b} + (-cpsi * sphi + sth * spsi * cphi) * {c}",
-            f"-sth * {a} + cth * sphi * {b} + cth * cphi * {c}",
-            f"{d} + sphi * tth * {e} + cphi * tth * {f}",
-            f"cphi * {e} + -sphi * {f}",
+            f"-sth * {a} + cth * sphi * {b} + cth * cphi * {c}"]
+
+
+def euler_rate(x: tuple[str, ...]) -> list[str]:
+    """``T_zyx(phi, theta) x`` (Fossen 2021, eq. 2.41) as three expressions."""
+    d, e, f = x
+    return [f"{d} + sphi * tth * {e} + cphi * tth * {f}", f"cphi * {e} + -sphi * {f}",
             f"sphi / cth * {e} + cphi / cth * {f}"]
 
 
@@ -248,33 +258,34 @@ def diagnostics_source(forces: tuple[float, ...], M_inv_flat: tuple[float, ...],
           for i in range(6)),
         *(f"{g[i]} = {linear_combination(M_inv_flat[6 * i:6 * i + 6], ('x1', 'x2', 'x3', 'x4', 'x5', 'x6'), fold)}"
           for i in range(6)),
+        "e1, e2, e3, e4, e5, e6 = " + ", ".join(pose_rate(NU)),  # eta_dot; e4, e5 are phi_dot, theta_dot
         "y1, y2, y3 = q * w - r * v, r * u - p * w, p * v - q * u",  # omega x nu_1
-        "phi_dot, theta_dot, sec2 = p + sphi * tth * q + cphi * tth * r, cphi * q + -sphi * r, 1.0 / (cth * cth)",
-        "jd4 = (cphi * tth * q - sphi * tth * r) * phi_dot + (sphi * sec2 * q + cphi * sec2 * r) * theta_dot",
-        "jd5 = (-sphi * q - cphi * r) * phi_dot",
-        "jd6 = (cphi / cth * q - sphi / cth * r) * phi_dot + (sphi * sth * sec2 * q + cphi * sth * sec2 * r) * theta_dot",
+        "sec2 = 1.0 / (cth * cth)",
+        "jd1, jd2, jd3 = " + ", ".join(rotation(("y1", "y2", "y3"))),
+        "jd4 = (cphi * tth * q - sphi * tth * r) * e4 + (sphi * sec2 * q + cphi * sec2 * r) * e5",
+        "jd5 = (-sphi * q - cphi * r) * e4",
+        "jd6 = (cphi / cth * q - sphi / cth * r) * e4 + (sphi * sth * sec2 * q + cphi * sth * sec2 * r) * e5",
         "jm1, jm2, jm3, jm4, jm5, jm6 = " + ", ".join(pose_rate(m)),
-        "return (",
-        *(f"        {e}," for e in pose_rate(NU)),
-        *(f"        {jd} - jm{i + 1}," for i, jd in enumerate([*pose_rate(("y1", "y2", "y3", "0.0", "0.0", "0.0"))[:3],
-                                                              "jd4", "jd5", "jd6"])),
+        "return (e1, e2, e3, e4, e5, e6, jd1 - jm1, jd2 - jm2, jd3 - jm3, jd4 - jm4, jd5 - jm5, jd6 - jm6,",
         *(f"        {e}," for e in pose_rate(g)),
         ")",
     ]
 
 
+#: what the compiled plant functions call
+_NAMESPACE = {"cos": math.cos, "sin": math.sin, "tan": math.tan, "check_pitch": check_pitch}
+
+
 def compile_diagnostics(forces, M_inv_flat, k_u: float, theta_limit: float, fold: bool = True):
     """:func:`diagnostics_source` compiled: ``diagnostics(eta, nu, extra)``."""
-    namespace = {"cos": math.cos, "sin": math.sin, "tan": math.tan, "check_pitch": check_pitch}
     return compile_function("plant_diagnostics", "eta, nu, extra",
-                            diagnostics_source(forces, M_inv_flat, k_u, theta_limit, fold), namespace)
+                            diagnostics_source(forces, M_inv_flat, k_u, theta_limit, fold), _NAMESPACE)
 
 
 def compile_rhs(forces, M_inv_flat, k_u: float, theta_limit: float, fold: bool = True):
     """:func:`rhs_source` compiled: ``rhs(eta, nu, loads)``, raising at the pitch limit ``theta_limit``."""
-    namespace = {"cos": math.cos, "sin": math.sin, "tan": math.tan, "check_pitch": check_pitch}
     return compile_function("plant_rhs", "eta, nu, loads", rhs_source(forces, M_inv_flat, k_u, theta_limit, fold),
-                            namespace)
+                            _NAMESPACE)
 
 
 def plant_from_parameters(p) -> tuple[PlantModel, np.ndarray, int]:

@@ -18,13 +18,35 @@ from orchestrator.cli import main
 from orchestrator.formation.direct import defaults
 from orchestrator.master.functions import AdjacencySum, LinearTransformation, Sum, VectorSum
 from orchestrator.master.osp import MD_NS, NS, OspError, read_osp
-from orchestrator.master.recorder import read_table
+from orchestrator.master.recorder import format_reals, read_table
 from orchestrator.outputs.export import export_scenario
 from orchestrator.runner import run_scenario, run_system
 from orchestrator.tooling.build import FMU_SOURCES, FMUS, source_model_description
 
 SCHEMAS = ROOT / "tests" / "schemas"
 E = ElementMaker(namespace=NS, nsmap={None: NS})
+
+
+# -- the results table's number format ---------------------------------------------------
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_recorded_floats_read_back_exactly_in_at_most_repr_s_digits(seed):
+    rng = np.random.default_rng(seed)
+    values = rng.standard_normal(5000) * 10.0 ** rng.integers(-320, 300, 5000)
+    values[:8] = [0.0, -0.0, 0.1, 1e-5, 1e16, 5e-324, 1.7976931348623157e308, 123456789.0]
+    fields = format_reals(values).decode().split(",")
+    assert len(fields) == values.size
+    assert_array_equal(np.array([float(f) for f in fields]), values)  # the round trip, bit for bit
+    assert np.signbit(float(fields[1]))
+    digits = [len(f.split("e")[0].replace("-", "").replace(".", "").strip("0")) for f in fields]
+    shortest = [len(repr(v).split("e")[0].replace("-", "").replace(".", "").strip("0")) for v in values.tolist()]
+    assert digits == shortest  # the same significant digits as repr's shortest round trip
+
+
+def test_non_finite_recorded_values_are_written_as_python_and_numpy_read_them():
+    values = np.array([1.5, np.nan, np.inf, -np.inf, 0.25])
+    fields = format_reals(values).decode().split(",")
+    assert fields == ["1.5", "nan", "inf", "-inf", "0.25"]
+    assert_array_equal(np.loadtxt([",".join(fields)], delimiter=","), values)
 
 
 # -- functions against hand computations --------------------------------------------------

@@ -13,6 +13,9 @@ mirrors (row-major ``name[j,k]``):
 
 * :class:`PointerOutput`: the slave publishes the address of one of its own arrays
   (valid until the next ``fmi2DoStep`` or ``fmi2FreeInstance``);
+* :class:`GatheredOutput`: a pointer output of a buffer that holds several of the slave's
+  arrays in a row (e.g. every output a results table records), gathered when its address is
+  read, so a master reads them all with one ``fmi2GetInteger`` instead of per-value calls;
 * :class:`PointerInput`: the master writes the address of *its* buffer; the slave reads
   from it at ``fmi2DoStep``. Size 0 or a null address (the default) means "not used".
 """
@@ -59,7 +62,8 @@ def _integer(slave, name: str, causality, description: str, getter, setter=None)
 class PointerOutput:
     """Publish the address of ``array`` (contiguous float64) as ``<name>.base.lo/.base.hi/.size``.
 
-    ``refresh``, if given, is called before an address is read (as for the Real ports).
+    ``refresh``, if given, is called before ``<name>.base.lo`` is read (as for the Real ports): a
+    reader needs it to form the address, and reads it again after every doStep.
     """
 
     def __init__(self, slave, name: str, array: np.ndarray, description: str, refresh=None):
@@ -68,16 +72,36 @@ class PointerOutput:
         self.array = array
         lo, hi = split_address(array.ctypes.data)
 
-        def read(value):
+        def read_lo():
             if refresh is not None:
                 refresh()
-            return value
+            return lo
 
         out = Fmi2Causality.output
         _integer(slave, f"{name}.base.lo", out, f"{description}: lower 32 bits of the address (OSMP binary variable)",
-                 lambda: read(lo))
-        _integer(slave, f"{name}.base.hi", out, f"{description}: upper 32 bits of the address", lambda: read(hi))
+                 read_lo)
+        _integer(slave, f"{name}.base.hi", out, f"{description}: upper 32 bits of the address", lambda: hi)
         _integer(slave, f"{name}.size", out, f"{description}: size in bytes (8 per value)", lambda: array.nbytes)
+
+
+class GatheredOutput(PointerOutput):
+    """A :class:`PointerOutput` of one buffer holding ``arrays`` (the slave's ports) one after the other.
+
+    The buffer is gathered whenever ``<name>.base.lo`` is read, after ``refresh``
+    (the ports' own refresh, for outputs computed on demand): the ports stay the one place the
+    slave writes, and a master pays for the copy only when it reads the address.
+    """
+
+    def __init__(self, slave, name: str, arrays, description: str, refresh=None):
+        parts = list(arrays)
+        buffer = np.zeros(sum(a.size for a in parts))
+
+        def gather():
+            if refresh is not None:
+                refresh()
+            np.concatenate(parts, out=buffer)
+
+        super().__init__(slave, name, buffer, description, refresh=gather)
 
 
 class PointerInput:

@@ -69,8 +69,8 @@ def test_formation_declares_the_pointer_variables(tmp_path):
     ids=["gauss-seidel", "jacobi", "gauss-seidel-triggered", "jacobi-triggered"],
 )
 def test_pointer_exchange_equals_the_real_ports(tmp_path, monkeypatch, algorithm, trigger):
-    """The weights and the per-step signals (reference, eta, tau) through the pointers: the same
-    table bit for bit, and no fmi2SetReal once the run steps (the inputs are set once, in
+    """The weights, the per-step signals (reference, eta, tau) and the recorded outputs (``record``)
+    through the pointers: the same table bit for bit, and no fmi2SetReal once the run steps (the inputs are set once, in
     Initialization Mode; W_sum not at all)."""
     path = scenario_file(tmp_path, algorithm, trigger)
     steps = load_scenario(path).steps
@@ -78,6 +78,7 @@ def test_pointer_exchange_equals_the_real_ports(tmp_path, monkeypatch, algorithm
     with monkeypatch.context() as m:
         m.setattr(formation_structure, "BINARY", ("no_such_binary", "no_such_binary"))  # -> the Real ports
         m.setattr(formation_structure, "SIGNAL_BINARY", {"controller": ("none",) * 3, "plant": ("none",)})
+        m.setattr(formation_structure, "RECORD_BINARY", {})  # the recorder through fmi2GetReal too
         real, real_sets = counted_run(path, tmp_path / "real", monkeypatch)
     assert pointer_sets["W_sum[1,1]"] == 0 and real_sets["W_sum[1,1]"] > 0, (pointer_sets, real_sets)
     # per agent, pointers: one set of each input block at initialization; Real ports: the controller's

@@ -296,3 +296,57 @@ def test_a_wrong_buffer_size_fails_the_step_with_a_message(fmus, fmu, prefix, co
             slave.do_step(0.0, H)
     finally:
         slave.close()
+
+
+RECORD = {
+    "plant": [f"{v}[{i}]" for v in ("eta", "nu", "eta_dot", "F", "tau_d", "a_d") for i in range(1, 7)],
+    "controller": [f"{v}[{i}]" for v in ("tau", "e1", "z1", "z2", "beta", "x2_hat", "d_hat", "F_hat")
+                   for i in range(1, 7)],
+}
+
+
+@pytest.mark.fmu
+@pytest.mark.parametrize("fmu", ["plant", "controller"])
+def test_the_record_buffer_is_filled_when_its_address_is_read_and_equals_the_real_outputs(fmus, fmu):
+    """``record.*``: every recorded Real output in one buffer, bit for bit those of fmi2GetReal; a block
+    read less often than every step reads the pointer itself (one fmi2GetInteger when read, none
+    otherwise), and the FMU fills the buffer then, not at doStep."""
+    slave = {"controller": controller, "plant": plant}[fmu](fmus, f"record_{fmu}")
+    try:
+        library = slave.fmu.dll = _CountingLibrary(slave.fmu.dll)
+        record = BinaryBlock(slave, "record", len(RECORD[fmu]), names=RECORD[fmu], watch=False)
+        real = slave.block(RECORD[fmu])
+        earlier = None
+        for k in range(12):
+            if fmu == "controller":
+                slave.block(W_SUM).set(k * H, neighbour_sum(k))
+            else:
+                slave.block(TAU).set(k * H, np.array([200.0, -40.0 * k, 10.0, 1.0, -2.0, 3.0 + k]))
+            slave.do_step(k * H, H)
+            t = (k + 1) * H
+            if k % 4:
+                continue
+            calls = library.get_integer_calls
+            if earlier is not None:  # the FMU's buffer still holds the row read last, until read again
+                assert_array_equal(record.values, earlier)
+            earlier = record.get(t).copy()
+            assert library.get_integer_calls == calls + 1
+            assert_array_equal(earlier, real.get(t))
+        assert np.count_nonzero(earlier) > len(earlier) // 2
+    finally:
+        slave.close()
+
+
+@pytest.mark.fmu
+def test_a_buffer_that_does_not_hold_the_variables_named_for_it_is_an_error(fmus):
+    """The first view is checked against fmi2GetReal: the record buffer read as if beta came before z1."""
+    slave = controller(fmus, "record_order")
+    try:
+        names = RECORD["controller"]
+        swapped = names[:12] + names[24:30] + names[12:24] + names[30:]  # tau, e1, beta, z1, z2, ...
+        slave.do_step(0.0, H)
+        with pytest.raises(SimulationError, match=r"record_order\.record: the FMU's buffer does not hold the "
+                                                  r"values of tau\[1\]\.\.F_hat\[6\]: beta\[1\] is"):
+            BinaryBlock(slave, "record", len(names), names=swapped, watch=False).get(H)
+    finally:
+        slave.close()

@@ -47,7 +47,7 @@ from auh_formation.fmi_ports import (
     fail,
 )
 from auh_formation.learning import Experience
-from auh_formation.pointer_ports import PointerInput, PointerOutput
+from auh_formation.pointer_ports import GatheredOutput, PointerInput, PointerOutput
 from auh_formation.rbf import NETWORK_INFO, NetworkShape
 
 MASS_UNITS = tuple(
@@ -121,6 +121,9 @@ class FormationController(PortSlave):
                                               "eta_d then eta_d_dot from the master's float64 buffer")
         self.eta_pointer = PointerInput(self, "eta", 6, "eta from the master's float64 buffer")
         PointerOutput(self, "tau", self.tau, "tau as one float64 buffer (order of the tau[i] ports)")
+        # what a results table records, read with one fmi2GetInteger a row (issue 12)
+        GatheredOutput(self, "record", [self.tau, *self.diagnostics.values()],
+                       f"tau, {', '.join(self.diagnostics)} as one float64 buffer (in this order)", refresh)
         self.core = None
         self.trigger = None  # EventTrigger, or None without triggering
         self._stale = False

@@ -66,8 +66,12 @@ REQUIRED_PORTS = {
 RECORDED = {
     "leader": ["eta_d", "eta_d_dot"],
     "plant": ["eta", "nu", "eta_dot", "F", "tau_d", "a_d"],
-    "controller": ["tau", "e1", "beta", "z1", "z2", "x2_hat", "d_hat", "F_hat", "mode", "funnel_violations"],
+    "controller": ["tau", "e1", "z1", "z2", "beta", "x2_hat", "d_hat", "F_hat", "mode", "funnel_violations"],
 }
+
+#: The OSMP-style pointer output holding a role's recorded Reals in :data:`RECORDED`'s order, read
+#: instead of them when the FMU has it and the Reals recorded are exactly those it holds.
+RECORD_BINARY = {"plant": "record", "controller": "record"}
 
 #: The controller's ``mode`` output in experience mode (weights in use: W_bar).
 MODE_EXPERIENCE = 2
@@ -144,15 +148,23 @@ class Formation:
             start = stop
         return blocks
 
-    def recorded(self, execution) -> list[tuple[str, list[str]]]:
-        """The recorder's columns: :data:`RECORDED` per role, leader first, then each agent's plant and controller."""
+    def recorded(self, execution) -> list[tuple]:
+        """The recorder's columns: :data:`RECORDED` per role, leader first, then each agent's plant and
+        controller, as ``(simulator, names)``, or ``(simulator, names, binary)`` where the FMU has the
+        :data:`RECORD_BINARY` pointer output (it holds all of the role's recorded Reals)."""
         columns = []
         for name in ["leader"] + [n for a in self.agents for n in (a.plant, a.controller)]:
             variables = execution.variables(name)
-            names = []
+            names, complete = [], True
             for base in RECORDED[self.roles[name]]:
-                names += [n for n in (vector(base) if f"{base}[1]" in variables else [base]) if n in variables]
-            columns.append((name, names))
+                present = [n for n in (vector(base) if f"{base}[1]" in variables else [base]) if n in variables]
+                complete = complete and bool(present)
+                names += present
+            binary = RECORD_BINARY.get(self.roles[name])
+            if binary and complete and f"{binary}.base.lo" in variables:
+                columns.append((name, names, binary))
+            else:
+                columns.append((name, names))
         return columns
 
     def monitor(self, execution) -> TrackingMonitor:

@@ -110,20 +110,25 @@ class _FunctionOutput:
             self.attached = True
 
 
-def binary_block(slave: Slave, prefix: str, variables, values: np.ndarray | None = None) -> BinaryBlock:
-    """The OSMP binary variable ``prefix`` of ``slave`` standing for these Real variables."""
+def binary_block(slave: Slave, prefix: str, variables, values: np.ndarray | None = None,
+                 watch: bool = True) -> BinaryBlock:
+    """The OSMP binary variable ``prefix`` of ``slave`` standing for these Real variables (``values``,
+    ``watch`` as for :class:`BinaryBlock`)."""
     if f"{prefix}.base.lo" not in slave.variables:
         raise StructureError(f"{slave.name}: no binary variable {prefix}.base.lo/.base.hi/.size for "
                              f"{variables[0]}..{variables[-1]}")
-    return BinaryBlock(slave, prefix, len(variables), values, variables)
+    return BinaryBlock(slave, prefix, len(variables), values, variables, watch)
 
 
-def block_of(slave: Slave, variables, binary: str | None = None, values: np.ndarray | None = None):
+def block_of(slave: Slave, variables, binary: str | None = None, values: np.ndarray | None = None,
+             every: int = 1):
     """The slave's (shared) :class:`RealBlock` of these Real variables, or, with ``binary``, the
-    OSMP binary variable standing for them (``values``: an input's buffer, see :class:`BinaryBlock`)."""
+    OSMP binary variable standing for them (``values``: an input's buffer, see :class:`BinaryBlock`).
+    ``every``: how often it is read, in steps; a binary output read less often than every step
+    reads its pointer itself, when it is read."""
     if binary is None:
         return slave.block(list(variables))
-    return binary_block(slave, binary, list(variables), values)
+    return binary_block(slave, binary, list(variables), values, watch=every == 1)
 
 
 class FixedStepAlgorithm:

@@ -255,10 +255,11 @@ class Execution(ExecutionBase):
     # -- values ----------------------------------------------------------------
     def block(self, simulator: str, variables, every: int = 1, binary: str | None = None) -> "RealBlock":  # noqa: F821
         """The raw Real block of these variables (shared, cached reads). ``every``: how often the
-        caller reads it, in steps (a hint for :mod:`orchestrator.master.parallel`; unused here).
-        ``binary``: the OSMP binary output standing for these variables, read through it instead
-        (a view of the FMU's buffer: copy what you keep)."""
-        return block_of(self.slaves[simulator], variables, binary)
+        caller reads it, in steps (a hint for :mod:`orchestrator.master.parallel`, and for a binary
+        output, see :func:`~orchestrator.master.algorithm.block_of`). ``binary``: the OSMP binary
+        output standing for these variables, read through it instead (a view of the FMU's buffer:
+        copy what you keep)."""
+        return block_of(self.slaves[simulator], variables, binary, every=every)
 
     def value(self, simulator: str, variable: str):
         """One variable of any type (a plain FMI get, for occasional reads)."""

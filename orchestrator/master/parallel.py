@@ -274,9 +274,10 @@ class _Partition:
         self.publishers, self.inputs, self.incoming = [], [], {}
         self.data = None
 
-    def block(self, simulator: str, variables, binary: str | None = None):
-        """An own simulator's Real block, or (``binary``) the OSMP binary output standing for it."""
-        return block_of(self.slaves[simulator], variables, binary)
+    def block(self, simulator: str, variables, binary: str | None = None, every: int = 1):
+        """An own simulator's Real block, or (``binary``) the OSMP binary output standing for it
+        (``every`` as for :func:`~orchestrator.master.algorithm.block_of`)."""
+        return block_of(self.slaves[simulator], variables, binary, every=every)
 
     def enter_initialization(self, t0: float, wanted: list[tuple[str, tuple]]) -> dict:
         """Instantiate, set the initial values, enter Initialization Mode; the values of ``wanted``
@@ -332,7 +333,7 @@ class _Partition:
                 self.publishers.append(_Publisher(e, _IntegerSource(slave.integer_reader(name)), data))
             else:
                 gate = slave.integer_reader(e.gate) if e.gate else None
-                source = self.block(e.simulator, e.names, e.binary)
+                source = self.block(e.simulator, e.names, e.binary, e.every)
                 self.publishers.append(_Publisher(e, source, data, gate))
 
     def step(self, method: str, k: int, t: float, h: float) -> None:
@@ -626,7 +627,7 @@ class ParallelExecution(ExecutionBase):
         its FMU through it; the master reads shared memory anyway."""
         names = list(variables)
         if self.owner[simulator] == MASTER:
-            return self.local.block(simulator, names, binary)
+            return self.local.block(simulator, names, binary, every)
         if not self.initialized:
             return _RemoteBlock(self, simulator, names)
         proxy = self._entry(simulator, names, "Real", every)

@@ -56,8 +56,9 @@ class Recorder:
         The results table (``.csv``).
     execution : Execution
         An initialized execution.
-    columns : list of (simulator, [variable, ...])
-        What to record; Real and Integer variables.
+    columns : list of (simulator, [variable, ...]) or (simulator, [variable, ...], binary)
+        What to record; Real and Integer variables. ``binary``: an OSMP binary output of the
+        simulator holding exactly its Reals of the list, in order, read instead of them.
     every : int
         Output interval in steps.
     """
@@ -69,7 +70,7 @@ class Recorder:
         self.real_blocks, self.integers = [], []  # real_blocks: (block, its slice of the row)
         integer_columns = []
         real_columns = []
-        for simulator, names in columns:
+        for simulator, names, *binary in columns:
             variables = execution.variables(simulator)
             reals = [n for n in names if variables[n].type == "Real"]
             for n in names:
@@ -78,7 +79,8 @@ class Recorder:
                     integer_columns.append(f"{simulator}.{n}")
             if reals:
                 start = 1 + len(real_columns)
-                self.real_blocks.append((execution.block(simulator, reals, every), slice(start, start + len(reals))))
+                block = execution.block(simulator, reals, every, *binary)
+                self.real_blocks.append((block, slice(start, start + len(reals))))
                 real_columns += [f"{simulator}.{n}" for n in reals]
         self.columns = ["time"] + real_columns + integer_columns
         self.row = np.zeros(1 + len(real_columns))  # time, then the Reals: formatted in one call

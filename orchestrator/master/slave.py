@@ -356,7 +356,12 @@ class BinaryBlock:
 
     * For **outputs**, :meth:`get` returns a numpy view of the FMU's buffer (no copy, no
       per-value call), re-reading the three Integers whenever the instance may have
-      changed (the address is valid until the next doStep or free).
+      changed (the address is valid until the next doStep or free). With ``watch`` (a block
+      read at every step) they are read with the instance's other watched Integers; without, by
+      the block itself when it is read, so that an FMU that fills the buffer when its address is
+      read (e.g. outputs computed on demand) does so only then. The first view, and any view
+      at a new address, is compared once with ``fmi2GetReal`` of the Real variables the buffer
+      stands for: an FMU whose buffer holds other values, or another order, is an error.
     * For **inputs**, :attr:`values` is the master's buffer of ``count`` float64 (its own,
       or ``values``, e.g. a row of the master's neighbour-sum matrix, which must stay alive
       while attached); :meth:`attach` hands its address to the FMU once (one
@@ -368,15 +373,21 @@ class BinaryBlock:
 
     SUFFIXES = ("base.lo", "base.hi", "size")
 
-    def __init__(self, slave: Slave, name: str, count: int, values: np.ndarray | None = None, names=None):
+    def __init__(self, slave: Slave, name: str, count: int, values: np.ndarray | None = None, names=None,
+                 watch: bool = True):
         self.slave, self.name, self.count = slave, name, count
-        self.names = list(names) if names is not None else [f"{name}[{i}]" for i in range(count)]  # for errors
+        self.reals = list(names) if names is not None else None  # the Real variables it stands for
+        self.names = self.reals or [f"{name}[{i}]" for i in range(count)]  # for errors
         pointer = [f"{name}.{s}" for s in self.SUFFIXES]
         refs = [slave.reference(n, "Integer") for n in pointer]
         self.causality = slave.variables[pointer[0]].causality
         self.values = None
-        if self.causality == "output":  # read with the instance's other watched Integers
+        self.own_read = self.causality == "output" and not watch
+        if self.causality == "output" and watch:  # read with the instance's other watched Integers
             self._indices = slave.watch_integers(pointer)
+        elif self.causality == "output":  # read by this block, when it is read
+            self._indices = (0, 1, 2)
+            self.vr, self.ints = (fmi2ValueReference * 3)(*refs), (fmi2Integer * 3)()
         else:  # the master's buffer: its own, or one it passes (e.g. a row of A @ W)
             self.vr, self.ints = (fmi2ValueReference * 3)(*refs), (fmi2Integer * 3)()
             self.values = np.zeros(count) if values is None else values
@@ -388,7 +399,7 @@ class BinaryBlock:
         """The FMU's buffer as a read-only float64 view of ``count`` values (outputs)."""
         slave = self.slave
         if self.version != slave.version:
-            ints, (i, j, k) = slave.integers(t), self._indices
+            ints, (i, j, k) = self._read_pointer(t) if self.own_read else slave.integers(t), self._indices
             key = (ints[i], ints[j], ints[k])  # lo, hi, size: read every step, a new view only when they move
             if key != self._key:
                 address, size = join_address(key[0], key[1]), key[2]
@@ -398,9 +409,29 @@ class BinaryBlock:
                 self.values = float64_view(address, size)
                 self.values.flags.writeable = False  # the FMU's memory: read only
                 self._key = key
+                self._check(t)
             check_finite(slave.name, self.names, self.values, t)  # as RealBlock.get
             self.version = slave.version
         return self.values
+
+    def _read_pointer(self, t: float):
+        slave = self.slave
+        status = slave.fmu.dll.fmi2GetInteger(slave.component, self.vr, 3, self.ints)
+        if status > 1:
+            slave.fail(f"fmi2GetInteger({self.name}.base.lo..size)", status, t)
+        return self.ints
+
+    def _check(self, t: float) -> None:
+        """The new view against fmi2GetReal of the Real variables the buffer stands for."""
+        if self.reals is None:
+            return
+        real = self.slave.block(self.reals).get(t)
+        if not np.array_equal(real, self.values, equal_nan=True):
+            i = int(np.flatnonzero(~((real == self.values) | (np.isnan(real) & np.isnan(self.values))))[0])
+            raise SimulationError(
+                f"{self.slave.name}.{self.name}: the FMU's buffer does not hold the values of {self.reals[0]}.."
+                f"{self.reals[-1]}: {self.reals[i]} is {real[i]!r} by fmi2GetReal and {self.values[i]!r} in the buffer "
+                "(its binary variable must hold exactly these Real variables, in this order)", self.slave.name, t)
 
     def attach(self, t: float) -> None:
         """Give the FMU the address of :attr:`values` (inputs); it reads them at each doStep."""

@@ -28,7 +28,9 @@ INTRO = {
         "any non-finite state or input a step returns fmi2Discard with an error message; the outputs keep their last "
         "valid values. A master in the same process may hand over its buffer of `tau` through the ASAM OSMP-style "
         "Integer inputs `tau.base.lo`, `tau.base.hi`, `tau.size` (48 bytes; 0, the default: the Real ports): each "
-        "doStep then copies it into the `tau` ports first.",
+        "doStep then copies it into the `tau` ports first. The Integer outputs `record.*` point at one float64 "
+        "buffer of every Real output (`eta`, `nu`, `eta_dot`, `F`, `tau_d`, `a_d`, 36 values), filled when "
+        "`record.base.lo` is read: a results table reads all of them with one fmi2GetInteger.",
     ),
     "formation_controller": (
         "Formation controller",
@@ -49,7 +51,9 @@ INTRO = {
         "`W_sum.base.lo`, `W_sum.base.hi`, `W_sum.size` makes each doStep read `W_sum` from there instead of the "
         "`W_sum[j,k]` Real inputs (size 0, the default: the Real ports; `orchestrator.master.slave.BinaryBlock`). "
         "The per-step signals have the same path: the inputs `reference.*` (a buffer of `eta_d` then `eta_d_dot`, 12 "
-        "float64) and `eta.*` (6), copied into their Real ports at the start of each doStep, and the output `tau.*`.",
+        "float64) and `eta.*` (6), copied into their Real ports at the start of each doStep, and the output `tau.*`. "
+        "The output `record.*` points at `tau`, `e1`, `z1`, `z2`, `beta`, `x2_hat`, `d_hat` and `F_hat` in one "
+        "buffer (48 float64), filled when `record.base.lo` is read, for a results table.",
     ),
     "leader": (
         "Virtual leader",

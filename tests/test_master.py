@@ -155,6 +155,7 @@ def test_the_master_runs_a_system_that_is_not_a_formation(fmus, tmp_path):
     table = read_table(tmp_path / "run" / "results.csv")
     eta = np.column_stack([table[f"plant.eta[{j + 1}]"] for j in range(6)])
     assert len(eta) == 301 and "plant.tau[1]" not in table  # inputs are not recorded, outputs are
+    assert "plant.a_d[6]" in table and not [c for c in table if ".base." in c or c.endswith(".size")]  # no addresses
     assert_allclose(eta, _reference_plant(3.0, 0.01), rtol=1e-12, atol=1e-12)
     assert abs(eta[-1, 0] - eta[0, 0]) > 0.01  # the functions really drive the plant
 

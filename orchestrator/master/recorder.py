@@ -23,13 +23,33 @@ import orjson
 from .execution import Execution
 
 
+#: The Integers of an OSMP binary variable ``<prefix>.base.lo``, ``.base.hi``, ``.size``
+POINTER_SUFFIXES = (".base.lo", ".base.hi", ".size")
+
+
+def pointer_variables(names) -> set[str]:
+    """The Integers among ``names`` that make up OSMP binary variables (all three present): an
+    address in the FMU's process, which says nothing about the model and changes run to run."""
+    names = set(names)
+    out = set()
+    for name in names:
+        if name.endswith(".base.lo"):
+            triple = {name[:-len(".base.lo")] + suffix for suffix in POINTER_SUFFIXES}
+            if triple <= names:
+                out |= triple
+    return out
+
+
 def all_outputs(execution: Execution, exclude=frozenset()) -> list[tuple[str, list[str]]]:
     """Every Real and Integer output of every simulator, in modelDescription order, but
-    the variables in ``exclude`` (``{(simulator, variable)}``)."""
+    the variables in ``exclude`` (``{(simulator, variable)}``) and OSMP binary variables'
+    Integers (:func:`pointer_variables`: so that a table is the same run after run)."""
     out = []
     for name in (s.name for s in execution.structure.simulators):
-        names = [v.name for v in execution.variables(name).values() if v.causality == "output"
-                 and v.type in ("Real", "Integer") and (name, v.name) not in exclude]
+        variables = execution.variables(name)
+        pointers = pointer_variables(variables)
+        names = [v.name for v in variables.values() if v.causality == "output"
+                 and v.type in ("Real", "Integer") and (name, v.name) not in exclude and v.name not in pointers]
         if names:
             out.append((name, names))
     return out

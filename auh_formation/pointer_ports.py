@@ -30,6 +30,27 @@ from pythonfmu.variables import Integer
 
 _MASK = 0xFFFFFFFF
 
+#: The three Integer variables of a binary variable ``<prefix>``, in this order.
+SUFFIXES = ("base.lo", "base.hi", "size")
+
+
+def pointer_triple(prefix: str) -> list[str]:
+    """``[<prefix>.base.lo, <prefix>.base.hi, <prefix>.size]``."""
+    return [f"{prefix}.{suffix}" for suffix in SUFFIXES]
+
+
+def pointer_variables(names) -> set[str]:
+    """The names among ``names`` that make up binary variables (all three present): an address in
+    the FMU's process, which says nothing about the model and changes from run to run."""
+    names = set(names)
+    out = set()
+    for name in names:
+        if name.endswith(".base.lo"):
+            triple = set(pointer_triple(name[:-len(".base.lo")]))
+            if triple <= names:
+                out |= triple
+    return out
+
 
 def _signed32(value: int) -> int:
     return value - (1 << 32) if value & 0x80000000 else value
@@ -93,7 +114,7 @@ class GatheredOutput(PointerOutput):
     """
 
     def __init__(self, slave, name: str, arrays, description: str, refresh=None):
-        parts = list(arrays)
+        parts = [a.ravel() for a in arrays]  # views (ravel of a contiguous port): the ports themselves
         buffer = np.zeros(sum(a.size for a in parts))
 
         def gather():

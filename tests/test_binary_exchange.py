@@ -103,7 +103,7 @@ def names_of(*vectors):
 @pytest.mark.parametrize(
     "inputs, outputs",
     [
-        (("eta_d", "eta_d_dot"), ("tau", "e1")),  # the master's leader connection, the recorder's block
+        (("eta_d", "eta_d_dot"), ("tau", "e1")),  # the leader connection's two vectors; two outputs
         (("eta", "eta_d", "eta_d_dot"), ("e1", "beta", "z1", "z2", "x2_hat", "d_hat", "F_hat")),
         (("eta_d_dot",), ("tau",)),  # one vector
     ],

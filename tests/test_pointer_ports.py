@@ -13,7 +13,7 @@ import pytest
 from fmpy import read_model_description
 from numpy.testing import assert_array_equal
 
-from auh_formation.pointer_ports import float64_view, join_address, split_address
+from auh_formation.pointer_ports import SUFFIXES, float64_view, join_address, split_address
 from orchestrator.master.slave import BinaryBlock, SimulationError, Slave, unpack
 
 Q, H = 200, 0.01
@@ -182,7 +182,7 @@ def test_other_hosts_see_standard_integer_variables(fmus):
     md = read_model_description(str(fmus["formation_controller"]))
     variables = {v.name: v for v in md.modelVariables}
     for name, causality in (("W_hat", "output"), ("W_sum", "input")):
-        for suffix in BinaryBlock.SUFFIXES:
+        for suffix in SUFFIXES:
             v = variables[f"{name}.{suffix}"]
             assert (v.type, v.causality, v.variability) == ("Integer", causality, "discrete")
             if causality == "input":
@@ -348,5 +348,27 @@ def test_a_buffer_that_does_not_hold_the_variables_named_for_it_is_an_error(fmus
         with pytest.raises(SimulationError, match=r"record_order\.record: the FMU's buffer does not hold the "
                                                   r"values of tau\[1\]\.\.F_hat\[6\]: beta\[1\] is"):
             BinaryBlock(slave, "record", len(names), names=swapped, watch=False).get(H)
+    finally:
+        slave.close()
+
+
+@pytest.mark.fmu
+def test_a_wrong_order_that_looks_right_at_t0_is_found_at_the_next_read(fmus):
+    """At t0 with zero attitude ``eta_dot = J nu = nu``: the plant's buffer read as if ``eta_dot`` came
+    before ``nu`` agrees with fmi2GetReal there; the second read, after a step, is checked too."""
+    slave = plant(fmus, "record_t0")
+    try:
+        names = RECORD["plant"]
+        swapped = names[:6] + names[12:18] + names[6:12] + names[18:]
+        assert_array_equal(slave.block(names[6:12]).get(0.0), slave.block(names[12:18]).get(0.0))
+        block = BinaryBlock(slave, "record", len(names), names=swapped, watch=False)
+        block.get(0.0)
+        slave.block(TAU).set(0.0, np.array([200.0, 0.0, 0.0, 0.0, 0.0, 50.0]))
+        slave.do_step(0.0, H)
+        with pytest.raises(SimulationError, match=r"record_t0\.record: the FMU's buffer does not hold the values of "
+                                                  r"eta\[1\]\.\.a_d\[6\]: eta_dot\[1\] is"):
+            block.get(H)
+        with pytest.raises(SimulationError, match="does not hold"):  # and again: a failed check is not skipped
+            block.get(H)
     finally:
         slave.close()

@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from auh_formation.performance import first_outside
+from auh_formation.pointer_ports import pointer_triple
 
 from ..master.algorithm import FixedStepAlgorithm
 from ..master.functions import AdjacencySum
@@ -161,7 +162,7 @@ class Formation:
                 complete = complete and bool(present)
                 names += present
             binary = RECORD_BINARY.get(self.roles[name])
-            if binary and complete and f"{binary}.base.lo" in variables:
+            if binary and complete and set(pointer_triple(binary)) <= variables.keys():
                 columns.append((name, names, binary))
             else:
                 columns.append((name, names))

@@ -333,7 +333,7 @@ class _Partition:
                 self.publishers.append(_Publisher(e, _IntegerSource(slave.integer_reader(name)), data))
             else:
                 gate = slave.integer_reader(e.gate) if e.gate else None
-                source = self.block(e.simulator, e.names, e.binary, e.every)
+                source = self.block(e.simulator, e.names, binary=e.binary, every=e.every)
                 self.publishers.append(_Publisher(e, source, data, gate))
 
     def step(self, method: str, k: int, t: float, h: float) -> None:
@@ -627,7 +627,7 @@ class ParallelExecution(ExecutionBase):
         its FMU through it; the master reads shared memory anyway."""
         names = list(variables)
         if self.owner[simulator] == MASTER:
-            return self.local.block(simulator, names, binary, every)
+            return self.local.block(simulator, names, binary=binary, every=every)
         if not self.initialized:
             return _RemoteBlock(self, simulator, names)
         proxy = self._entry(simulator, names, "Real", every)

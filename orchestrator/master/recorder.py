@@ -6,9 +6,10 @@ that stops keeps what it computed; :meth:`Recorder.close` adds the last complete
 (if it is not on the output grid and the instances agree on the time) and renames the file
 into place atomically.
 
-Every Real is written with the fewest digits that read back to the same float64 (Ryu's
-shortest round trip, by ``orjson``, in C: 0.02 us a value against 0.6 us for ``repr``;
-the digits can differ from ``repr``'s only in the notation, ``0.00001`` for ``1e-05``).
+Every Real is written with the fewest digits that read back to the same float64 (the shortest
+round trip, formatted by ``orjson`` in C: 0.02 us a value against 0.6 us for ``repr``; the
+digits are ``repr``'s, which ``tests/test_master.py`` checks, and only the notation can differ,
+``0.00001`` for ``1e-05``).
 """
 
 from __future__ import annotations
@@ -20,24 +21,9 @@ from pathlib import Path
 import numpy as np
 import orjson
 
+from auh_formation.pointer_ports import pointer_variables
+
 from .execution import Execution
-
-
-#: The Integers of an OSMP binary variable ``<prefix>.base.lo``, ``.base.hi``, ``.size``
-POINTER_SUFFIXES = (".base.lo", ".base.hi", ".size")
-
-
-def pointer_variables(names) -> set[str]:
-    """The Integers among ``names`` that make up OSMP binary variables (all three present): an
-    address in the FMU's process, which says nothing about the model and changes run to run."""
-    names = set(names)
-    out = set()
-    for name in names:
-        if name.endswith(".base.lo"):
-            triple = {name[:-len(".base.lo")] + suffix for suffix in POINTER_SUFFIXES}
-            if triple <= names:
-                out |= triple
-    return out
 
 
 def all_outputs(execution: Execution, exclude=frozenset()) -> list[tuple[str, list[str]]]:
@@ -61,6 +47,7 @@ def format_reals(values: np.ndarray) -> bytes:
     A non-finite value (which orjson writes as ``null``) is written as ``nan``, ``inf`` or ``-inf``,
     as ``repr`` writes it and ``float()`` and numpy read it back.
     """
+    values = np.ascontiguousarray(values, dtype=np.float64)  # (no copy for the recorder's row)
     text = orjson.dumps(values, option=orjson.OPT_SERIALIZE_NUMPY)[1:-1]
     if b"null" in text:  # rare: only then the slow, exact path
         text = ",".join(orjson.dumps(v).decode() if math.isfinite(v) else repr(v) for v in values.tolist()).encode()

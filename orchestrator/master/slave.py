@@ -25,7 +25,7 @@ from fmpy.fmi2 import (
     fmi2ValueReference,
 )
 
-from auh_formation.pointer_ports import float64_view, join_address, split_address
+from auh_formation.pointer_ports import float64_view, join_address, pointer_triple, split_address
 
 STATUS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
 _UNPACKED: dict[str, str] = {}
@@ -359,9 +359,10 @@ class BinaryBlock:
       changed (the address is valid until the next doStep or free). With ``watch`` (a block
       read at every step) they are read with the instance's other watched Integers; without, by
       the block itself when it is read, so that an FMU that fills the buffer when its address is
-      read (e.g. outputs computed on demand) does so only then. The first view, and any view
-      at a new address, is compared once with ``fmi2GetReal`` of the Real variables the buffer
-      stands for: an FMU whose buffer holds other values, or another order, is an error.
+      read (e.g. outputs computed on demand) does so only then. With ``names``, the first two
+      reads (at t_0 many outputs can still be alike, e.g. zero) and the first at any new address
+      are compared with ``fmi2GetReal`` of those Real variables: an FMU whose buffer holds other
+      values, or another order, is an error.
     * For **inputs**, :attr:`values` is the master's buffer of ``count`` float64 (its own,
       or ``values``, e.g. a row of the master's neighbour-sum matrix, which must stay alive
       while attached); :meth:`attach` hands its address to the FMU once (one
@@ -371,35 +372,36 @@ class BinaryBlock:
     ``names`` (optional) are the Real variables the buffer stands for, named in errors.
     """
 
-    SUFFIXES = ("base.lo", "base.hi", "size")
+    CHECKED_READS = 2  #: reads at new versions compared with fmi2GetReal (see the class docstring)
 
     def __init__(self, slave: Slave, name: str, count: int, values: np.ndarray | None = None, names=None,
                  watch: bool = True):
         self.slave, self.name, self.count = slave, name, count
         self.reals = list(names) if names is not None else None  # the Real variables it stands for
         self.names = self.reals or [f"{name}[{i}]" for i in range(count)]  # for errors
-        pointer = [f"{name}.{s}" for s in self.SUFFIXES]
+        pointer = pointer_triple(name)
         refs = [slave.reference(n, "Integer") for n in pointer]
         self.causality = slave.variables[pointer[0]].causality
         self.values = None
-        self.own_read = self.causality == "output" and not watch
-        if self.causality == "output" and watch:  # read with the instance's other watched Integers
+        self.watch = watch or self.causality != "output"
+        if self.watch and self.causality == "output":  # read with the instance's other watched Integers
             self._indices = slave.watch_integers(pointer)
-        elif self.causality == "output":  # read by this block, when it is read
+        else:  # an output read by this block when it is read, or the master's buffer of an input
             self._indices = (0, 1, 2)
             self.vr, self.ints = (fmi2ValueReference * 3)(*refs), (fmi2Integer * 3)()
-        else:  # the master's buffer: its own, or one it passes (e.g. a row of A @ W)
-            self.vr, self.ints = (fmi2ValueReference * 3)(*refs), (fmi2Integer * 3)()
+        if self.causality != "output":  # the master's buffer: its own, or one it passes (e.g. a row of A @ W)
             self.values = np.zeros(count) if values is None else values
             if not (self.values.dtype == np.float64 and self.values.flags.c_contiguous and self.values.size == count):
                 raise ValueError(f"{slave.name}.{name}: the buffer must be {count} contiguous float64")
         self.version, self._key = -1, None
+        self._checks_left = self.CHECKED_READS if self.reals is not None else 0
 
     def get(self, t: float) -> np.ndarray:
         """The FMU's buffer as a read-only float64 view of ``count`` values (outputs)."""
         slave = self.slave
         if self.version != slave.version:
-            ints, (i, j, k) = self._read_pointer(t) if self.own_read else slave.integers(t), self._indices
+            ints = slave.integers(t) if self.watch else self._read_pointer(t)
+            i, j, k = self._indices
             key = (ints[i], ints[j], ints[k])  # lo, hi, size: read every step, a new view only when they move
             if key != self._key:
                 address, size = join_address(key[0], key[1]), key[2]
@@ -408,8 +410,11 @@ class BinaryBlock:
                                           f"{size} bytes, expected {8 * self.count} bytes", slave.name, t)
                 self.values = float64_view(address, size)
                 self.values.flags.writeable = False  # the FMU's memory: read only
-                self._key = key
-                self._check(t)
+                self._checks_left = max(self._checks_left, 1 if self.reals is not None else 0)
+            if self._checks_left:
+                self._check(t)  # before the key is kept: a read that failed the check is checked again
+                self._checks_left -= 1
+            self._key = key
             check_finite(slave.name, self.names, self.values, t)  # as RealBlock.get
             self.version = slave.version
         return self.values
@@ -422,12 +427,11 @@ class BinaryBlock:
         return self.ints
 
     def _check(self, t: float) -> None:
-        """The new view against fmi2GetReal of the Real variables the buffer stands for."""
-        if self.reals is None:
-            return
-        real = self.slave.block(self.reals).get(t)
-        if not np.array_equal(real, self.values, equal_nan=True):
-            i = int(np.flatnonzero(~((real == self.values) | (np.isnan(real) & np.isnan(self.values))))[0])
+        """The view against fmi2GetReal of the Real variables the buffer stands for (equal values)."""
+        real = self.slave.block(self.reals).get(t)  # raises for a non-finite value
+        differ = np.flatnonzero(real != self.values)
+        if differ.size:
+            i = int(differ[0])
             raise SimulationError(
                 f"{self.slave.name}.{self.name}: the FMU's buffer does not hold the values of {self.reals[0]}.."
                 f"{self.reals[-1]}: {self.reals[i]} is {real[i]!r} by fmi2GetReal and {self.values[i]!r} in the buffer "

@@ -118,7 +118,7 @@ class AdjacencySum(Function):
         for k in range(n):
             self.buffers[f"in[{k}]"] = self.X[k]
             self.buffers[f"out[{k}]"] = self.Y[k]
-        self._receivers = [tuple(f"out[{i}]" for i in np.flatnonzero(A[:, k])) for k in range(n)]
+        self._receivers = {f"in[{k}]": tuple(f"out[{i}]" for i in np.flatnonzero(A[:, k])) for k in range(n)}
 
     def calculate(self, t, changed=None):
         if changed is not None and not changed:
@@ -126,4 +126,4 @@ class AdjacencySum(Function):
         np.matmul(self.adjacency, self.X, out=self.Y)
         if changed is None:
             return None
-        return {port for name in changed for port in self._receivers[int(name[3:-1])]}
+        return {port for name in changed for port in self._receivers[name]}

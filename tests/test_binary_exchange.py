@@ -152,3 +152,20 @@ def test_a_binary_variable_the_fmu_lacks_is_a_structure_error(fmus, side):
     with Execution(structure, FixedStepAlgorithm(0.01)) as execution:
         with pytest.raises(StructureError, match=r"(plant|other): no binary variable (eta|tau_ext)\.base\.lo"):
             execution.initialize()
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_recorded_outputs_read_every_step_through_the_pointer_equal_the_real_ports(tmp_path, monkeypatch, workers):
+    """An output row at every step: the ``record`` pointer then joins the per-step Integer read (and,
+    with 2 processes, the worker publishes through it); the table equals the Real ports' bit for bit."""
+    raw = tomllib.loads((ROOT / "scenarios" / "two_auh.toml").read_text())
+    raw["simulation"].update(stop_time=0.5, output_interval=raw["simulation"]["step_size"], workers=workers)
+    path = tmp_path / "s.toml"
+    path.write_text(tomlw.dumps(raw))
+    pointer = run_scenario(path, tmp_path / "pointer").table()
+    with monkeypatch.context() as m:
+        m.setattr(formation_structure, "RECORD_BINARY", {})
+        real = run_scenario(path, tmp_path / "real").table()
+    assert len(pointer["time"]) == 51 and list(pointer) == list(real)
+    for name in real:
+        np.testing.assert_array_equal(pointer[name], real[name], err_msg=name)

@@ -39,17 +39,17 @@ def pointer_triple(prefix: str) -> list[str]:
     return [f"{prefix}.{suffix}" for suffix in SUFFIXES]
 
 
+def has_pointer(names, prefix: str) -> bool:
+    """Whether the variable names ``names`` (a set or a dict) hold the binary variable ``prefix``."""
+    return all(name in names for name in pointer_triple(prefix))
+
+
 def pointer_variables(names) -> set[str]:
     """The names among ``names`` that make up binary variables (all three present): an address in
     the FMU's process, which says nothing about the model and changes from run to run."""
     names = set(names)
-    out = set()
-    for name in names:
-        if name.endswith(".base.lo"):
-            triple = set(pointer_triple(name[:-len(".base.lo")]))
-            if triple <= names:
-                out |= triple
-    return out
+    prefixes = [name[:-len(".base.lo")] for name in names if name.endswith(".base.lo")]
+    return {name for prefix in prefixes if has_pointer(names, prefix) for name in pointer_triple(prefix)}
 
 
 def _signed32(value: int) -> int:

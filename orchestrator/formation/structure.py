@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from auh_formation.performance import first_outside
-from auh_formation.pointer_ports import pointer_triple
+from auh_formation.pointer_ports import has_pointer
 
 from ..master.algorithm import FixedStepAlgorithm
 from ..master.functions import AdjacencySum
@@ -162,7 +162,7 @@ class Formation:
                 complete = complete and bool(present)
                 names += present
             binary = RECORD_BINARY.get(self.roles[name])
-            if binary and complete and set(pointer_triple(binary)) <= variables.keys():
+            if binary and complete and has_pointer(variables, binary):
                 columns.append((name, names, binary))
             else:
                 columns.append((name, names))
@@ -307,7 +307,7 @@ def exchange_function(scenario: Scenario, dimension: int):
 
 def pointer_prefix(md, prefix: str) -> str | None:
     """``prefix`` if the FMU has the OSMP binary variable ``prefix`` (``<prefix>.base.lo``, ...), else None."""
-    return prefix if f"{prefix}.base.lo" in _variables(md)[0] else None
+    return prefix if has_pointer(_variables(md)[0], prefix) else None
 
 
 def _add_exchange(structure: SystemStructure, agents, scenario: Scenario, nodes: int, md):

@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from auh_formation.pointer_ports import has_pointer
+
 from .slave import BinaryBlock, RealBlock, Slave
 from .structure import StructureError, SystemStructure
 
@@ -114,7 +116,7 @@ def binary_block(slave: Slave, prefix: str, variables, values: np.ndarray | None
                  watch: bool = True) -> BinaryBlock:
     """The OSMP binary variable ``prefix`` of ``slave`` standing for these Real variables (``values``,
     ``watch`` as for :class:`BinaryBlock`)."""
-    if f"{prefix}.base.lo" not in slave.variables:
+    if not has_pointer(slave.variables, prefix):
         raise StructureError(f"{slave.name}: no binary variable {prefix}.base.lo/.base.hi/.size for "
                              f"{variables[0]}..{variables[-1]}")
     return BinaryBlock(slave, prefix, len(variables), values, variables, watch)

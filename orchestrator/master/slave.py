@@ -383,8 +383,8 @@ class BinaryBlock:
         refs = [slave.reference(n, "Integer") for n in pointer]
         self.causality = slave.variables[pointer[0]].causality
         self.values = None
-        self.watch = watch or self.causality != "output"
-        if self.watch and self.causality == "output":  # read with the instance's other watched Integers
+        self.watched = watch and self.causality == "output"
+        if self.watched:  # read with the instance's other watched Integers
             self._indices = slave.watch_integers(pointer)
         else:  # an output read by this block when it is read, or the master's buffer of an input
             self._indices = (0, 1, 2)
@@ -400,7 +400,7 @@ class BinaryBlock:
         """The FMU's buffer as a read-only float64 view of ``count`` values (outputs)."""
         slave = self.slave
         if self.version != slave.version:
-            ints = slave.integers(t) if self.watch else self._read_pointer(t)
+            ints = slave.integers(t) if self.watched else self._read_pointer(t)
             i, j, k = self._indices
             key = (ints[i], ints[j], ints[k])  # lo, hi, size: read every step, a new view only when they move
             if key != self._key:
@@ -410,7 +410,8 @@ class BinaryBlock:
                                           f"{size} bytes, expected {8 * self.count} bytes", slave.name, t)
                 self.values = float64_view(address, size)
                 self.values.flags.writeable = False  # the FMU's memory: read only
-                self._checks_left = max(self._checks_left, 1 if self.reals is not None else 0)
+                if self.reals is not None:  # a new address is checked once more
+                    self._checks_left = max(self._checks_left, 1)
             if self._checks_left:
                 self._check(t)  # before the key is kept: a read that failed the check is checked again
                 self._checks_left -= 1

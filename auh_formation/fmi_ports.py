@@ -147,6 +147,7 @@ class PortMap:
         description: str,
         labels: Sequence[str] | None = None,
         refresh=None,
+        out: np.ndarray | None = None,
     ) -> np.ndarray:
         """Register ``name[1] .. name[n]`` over a new array initialised to ``values``.
 
@@ -154,12 +155,20 @@ class PortMap:
         ``units`` is one unit for all elements or one per element; ``labels`` are
         appended to each element's description (e.g. the DOF names). ``refresh``, if
         given, is called before the values are read, so an output that is expensive to
-        compute can be computed only when somebody asks for it. Returns the flat array,
-        which the slave must update in place (``a[:] = ...``).
+        compute can be computed only when somebody asks for it. ``out``: the array to hold
+        the values instead of a new one (contiguous float64 of the same size, e.g. a slice of
+        a buffer several ports share). Returns the flat array, which the slave must update in
+        place (``a[:] = ...``).
         """
         values = np.asarray(values, dtype=float)
         indices = [",".join(str(i + 1) for i in idx) for idx in np.ndindex(values.shape)] if values.ndim > 1 else None
-        array = values.ravel().copy()
+        if out is None:
+            array = values.ravel().copy()
+        elif out.dtype == np.float64 and out.flags.c_contiguous and out.size == values.size:
+            array = out
+            array[:] = values.ravel()
+        else:
+            raise ValueError(f"{name}: out must be {values.size} contiguous float64")
         n = array.size
         unit_list = [units] * n if units is None or isinstance(units, str) else list(units)
         first = len(self.slave.vars)

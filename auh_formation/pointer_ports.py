@@ -12,7 +12,11 @@ Here a buffer is a contiguous block of float64 in the order of the Real ports it
 mirrors (row-major ``name[j,k]``):
 
 * :class:`PointerOutput`: the slave publishes the address of one of its own arrays
-  (valid until the next ``fmi2DoStep`` or ``fmi2FreeInstance``);
+  (valid until the next ``fmi2DoStep`` or ``fmi2FreeInstance``). A *fixed* one declares its
+  three Integers as FMI calculated parameters of variability ``fixed``: the address is that of
+  an array the slave updates in place, the same from instantiation to ``fmi2FreeInstance``, so
+  a master in the process reads it once after Initialization Mode and then only the buffer
+  (no FMI call per step; docs/deviations.md D62);
 * :class:`GatheredOutput`: a pointer output of a buffer that holds several of the slave's
   arrays in a row (e.g. every output a results table records), gathered when its address is
   read, so a master reads them all with one ``fmi2GetInteger`` instead of per-value calls;
@@ -74,20 +78,30 @@ def float64_view(address: int, size_bytes: int) -> np.ndarray:
     return np.ctypeslib.as_array((ctypes.c_double * (size_bytes // 8)).from_address(address))
 
 
-def _integer(slave, name: str, causality, description: str, getter, setter=None) -> None:
-    var = Integer(name, causality=causality, variability=Fmi2Variability.discrete, description=description,
+def _integer(slave, name: str, causality, description: str, getter, setter=None,
+             variability=Fmi2Variability.discrete) -> None:
+    var = Integer(name, causality=causality, variability=variability, description=description,
                   getter=getter, setter=setter)
     slave.register_variable(var, nested=False)
+
+
+def is_fixed(variable) -> bool:
+    """Whether a pointer Integer (an fmpy ScalarVariable) is fixed: a calculated parameter of
+    variability ``fixed``, whose value FMI 2.0 forbids to change after Initialization Mode."""
+    return variable.causality == "calculatedParameter" and variable.variability == "fixed"
 
 
 class PointerOutput:
     """Publish the address of ``array`` (contiguous float64) as ``<name>.base.lo/.base.hi/.size``.
 
     ``refresh``, if given, is called before ``<name>.base.lo`` is read (as for the Real ports): a
-    reader needs it to form the address, and reads it again after every doStep.
+    reader needs it to form the address, and reads it again after every doStep. With ``fixed``
+    the three are calculated parameters (variability ``fixed``): the slave promises to update
+    ``array`` in place at every doStep, and a master reads the address once (then ``refresh`` is
+    not called at every step: a fixed output holds its values without being asked).
     """
 
-    def __init__(self, slave, name: str, array: np.ndarray, description: str, refresh=None):
+    def __init__(self, slave, name: str, array: np.ndarray, description: str, refresh=None, fixed: bool = False):
         if not (array.dtype == np.float64 and array.flags.c_contiguous):
             raise ValueError(f"{name}: a pointer output needs a contiguous float64 array")
         self.array = array
@@ -98,11 +112,15 @@ class PointerOutput:
                 refresh()
             return lo
 
-        out = Fmi2Causality.output
-        _integer(slave, f"{name}.base.lo", out, f"{description}: lower 32 bits of the address (OSMP binary variable)",
-                 read_lo)
-        _integer(slave, f"{name}.base.hi", out, f"{description}: upper 32 bits of the address", lambda: hi)
-        _integer(slave, f"{name}.size", out, f"{description}: size in bytes (8 per value)", lambda: array.nbytes)
+        kind = (Fmi2Causality.calculatedParameter, Fmi2Variability.fixed) if fixed else \
+            (Fmi2Causality.output, Fmi2Variability.discrete)
+        lifetime = "fixed from instantiation to fmi2FreeInstance" if fixed else "valid until the next fmi2DoStep"
+        _integer(slave, f"{name}.base.lo", kind[0], f"{description}: lower 32 bits of the address (OSMP-style binary "
+                 f"variable, {lifetime})", read_lo, variability=kind[1])
+        _integer(slave, f"{name}.base.hi", kind[0], f"{description}: upper 32 bits of the address", lambda: hi,
+                 variability=kind[1])
+        _integer(slave, f"{name}.size", kind[0], f"{description}: size in bytes (8 per value)", lambda: array.nbytes,
+                 variability=kind[1])
 
 
 class GatheredOutput(PointerOutput):
@@ -110,7 +128,8 @@ class GatheredOutput(PointerOutput):
 
     The buffer is gathered whenever ``<name>.base.lo`` is read, after ``refresh``
     (the ports' own refresh, for outputs computed on demand): the ports stay the one place the
-    slave writes, and a master pays for the copy only when it reads the address.
+    slave writes, and a master pays for the copy only when it reads the address. (So it is never
+    fixed: a fixed output is read without asking.)
     """
 
     def __init__(self, slave, name: str, arrays, description: str, refresh=None):

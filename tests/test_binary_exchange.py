@@ -55,7 +55,7 @@ def test_formation_declares_the_pointer_variables(tmp_path):
     assert [c.binary for c in form.structure.function_inputs] == ["W_hat", "W_hat"]
     assert [c.binary for c in form.structure.function_outputs] == ["W_sum", "W_sum"]
     assert [(c.source_binary, c.target_binary) for c in form.structure.connections] == \
-        [(None, "reference"), (None, "eta"), ("tau", "tau")] * 2
+        [("reference", "reference"), ("eta", "eta"), ("tau", "tau")] * 2
 
 
 @pytest.mark.parametrize(
@@ -77,7 +77,8 @@ def test_pointer_exchange_equals_the_real_ports(tmp_path, monkeypatch, algorithm
     pointer, pointer_sets = counted_run(path, tmp_path / "pointer", monkeypatch)
     with monkeypatch.context() as m:
         m.setattr(formation_structure, "BINARY", ("no_such_binary", "no_such_binary"))  # -> the Real ports
-        m.setattr(formation_structure, "SIGNAL_BINARY", {"controller": ("none",) * 3, "plant": ("none",)})
+        m.setattr(formation_structure, "SIGNAL_BINARY", {"controller": ("none",) * 3, "plant": ("none",) * 2,
+                                                         "leader": ("none",)})
         m.setattr(formation_structure, "RECORD_BINARY", {})  # the recorder through fmi2GetReal too
         real, real_sets = counted_run(path, tmp_path / "real", monkeypatch)
     assert pointer_sets["W_sum[1,1]"] == 0 and real_sets["W_sum[1,1]"] > 0, (pointer_sets, real_sets)
@@ -143,14 +144,14 @@ def test_a_binary_variable_the_fmu_lacks_is_a_structure_error(fmus, side):
     eta, tau_ext = tuple(f"eta[{i}]" for i in range(1, 7)), tuple(f"tau_ext[{i}]" for i in range(1, 7))
     structure = SystemStructure(
         [Simulator("plant", fmus["auh_plant"]), Simulator("other", fmus["auh_plant"])],
-        connections=[Connection("other", eta, "plant", tau_ext, source_binary="eta" if side == "connection source"
+        connections=[Connection("other", eta, "plant", tau_ext, source_binary="nu" if side == "connection source"
                                 else None, target_binary="tau_ext" if side == "connection target" else None)],
         functions=[VectorSum("sum", 1, 6)],
-        function_inputs=[FunctionInput("plant", eta, "sum", "in[0]", binary="eta" if side == "function input" else None)],
+        function_inputs=[FunctionInput("plant", eta, "sum", "in[0]", binary="nu" if side == "function input" else None)],
         function_outputs=[FunctionOutput("sum", "out", "plant", tau_ext,
                                          binary="tau_ext" if side == "function output" else None)])
     with Execution(structure, FixedStepAlgorithm(0.01)) as execution:
-        with pytest.raises(StructureError, match=r"(plant|other): no binary variable (eta|tau_ext)\.base\.lo"):
+        with pytest.raises(StructureError, match=r"(plant|other): no binary variable (nu|tau_ext)\.base\.lo"):
             execution.initialize()
 
 

@@ -119,7 +119,10 @@ def test_workers_move_the_weights_through_the_pointer_ports(tmp_path):
                                                             "auh4_plant", "leader"]
     weights = {(e.kind, e.binary) for e in entries if e.names[0].startswith(("W_hat[", "W_sum["))}
     assert weights == {("Real", "W_hat"), ("input", "W_sum")}
-    assert sum(e.binary is not None for e in entries) == 2 * 2  # the worker's two controllers, both directions
+    # the worker's two controllers, both directions, and the leader's reference the master publishes for them
+    assert sorted((e.simulator, e.binary) for e in entries if e.binary is not None) == \
+        [("auh1_controller", "W_hat"), ("auh1_controller", "W_sum"), ("auh2_controller", "W_hat"),
+         ("auh2_controller", "W_sum"), ("leader", "reference")]
     mine = {"auh3_controller", "auh4_controller"}
     assert {i.source.slave.name for i in inputs if isinstance(i.source, BinaryBlock)} == mine
     assert {o.binary.slave.name for o in outputs if o.binary is not None} == mine

@@ -13,7 +13,7 @@ import pytest
 from fmpy import read_model_description
 from numpy.testing import assert_array_equal
 
-from auh_formation.pointer_ports import SUFFIXES, float64_view, join_address, split_address
+from auh_formation.pointer_ports import SUFFIXES, float64_view, is_fixed, join_address, split_address
 from orchestrator.master.slave import BinaryBlock, SimulationError, Slave, unpack
 
 Q, H = 200, 0.01
@@ -107,24 +107,80 @@ class _CountingLibrary:
 
 
 @pytest.mark.fmu
-def test_the_revision_counter_and_the_pointer_are_one_fmi2GetInteger_a_step(fmus):
-    """pythonfmu's cost is per call: the exchange's gate (broadcasts) and the W_hat pointer a master
-    reads every step come with one fmi2GetInteger, and their values are those of separate calls."""
-    slave = controller(fmus, "one_integer_read")
+def test_what_a_master_reads_every_step_costs_no_fmi_call_after_the_first_reads(fmus):
+    """The exchange's gate (``broadcasts``), ``mode`` and ``W_hat`` through their fixed pointers (D62):
+    each pointer is read once, at the first read after Initialization Mode, and its value checked
+    against fmi2GetInteger / fmi2GetReal at the first two reads; from then on no fmi2GetInteger
+    at all, and the values are those of separate FMI calls."""
+    slave = controller(fmus, "fixed_reads")
     try:
         library = slave.fmu.dll = _CountingLibrary(slave.fmu.dll)
-        broadcasts, binary = slave.integer_reader("broadcasts"), BinaryBlock(slave, "W_hat", 6 * Q)
+        broadcasts, binary = slave.integer_reader("broadcasts"), BinaryBlock(slave, "W_hat", 6 * Q, names=W_HAT)
+        assert binary.fixed and not binary.watched
         assert slave.integer_reader("broadcasts") is broadcasts  # shared by every reader of it
         mode = slave.integer_reader("mode")
-        for k in range(5):
+        calls = []
+        for k in range(BinaryBlock.RECHECK + 2):
             slave.block(W_SUM).set(k * H, neighbour_sum(k))
             slave.do_step(k * H, H)
             t = (k + 1) * H
             seen = (broadcasts(t), binary.get(t).copy(), mode(t), broadcasts(t))
-            assert library.get_integer_calls == k + 1
-            assert seen[0] == seen[3] == slave.get("broadcasts", t) == k + 2  # one at t0, one a step
-            assert seen[2] == slave.get("mode", t) == 1
-            assert_array_equal(seen[1], slave.block(W_HAT).get(t))
+            calls.append(library.get_integer_calls)
+            if k < 3 or k >= BinaryBlock.RECHECK - 2:
+                assert seen[0] == seen[3] == slave.get("broadcasts", t) == k + 2  # one at t0, one a step
+                assert seen[2] == slave.get("mode", t) == 1
+                assert_array_equal(seen[1], slave.block(W_HAT).get(t))
+        # the three pointers once (the checks' fmi2GetInteger goes through fmpy's own getInteger), then
+        # nothing until the recheck of every RECHECK-th version reads the three once more
+        recheck = BinaryBlock.RECHECK - 1
+        assert calls[:recheck] == [3] * recheck and calls[recheck:] == [6, 6, 6], calls[:3] + calls[recheck:]
+    finally:
+        slave.close()
+
+
+@pytest.mark.fmu
+@pytest.mark.parametrize("serialized", [False, True])
+def test_the_integer_mirrors_follow_a_restored_fmu_state(fmus, serialized):
+    """The float64 mirrors of ``broadcasts`` etc. are not part of the FMU state; after
+    fmi2SetFMUstate they hold the restored Integers, at the same (fixed) address."""
+    slave = controller(fmus, "restored")
+    try:
+        def mirror(name):
+            lo, hi, size = (slave.get(n, 0.0) for n in (f"{name}.base.lo", f"{name}.base.hi", f"{name}.size"))
+            return float64_view(join_address(lo, hi), size)
+
+        views = {name: mirror(name) for name in ("broadcasts", "mode", "funnel_violations")}
+        for k in range(3):
+            slave.do_step(k * H, H)
+        state = slave.fmu.getFMUstate()
+        for k in range(3, 7):
+            slave.do_step(k * H, H)
+        assert views["broadcasts"][0] == slave.get("broadcasts", 7 * H) == 8
+        slave.fmu.setFMUstate(slave.fmu.deSerializeFMUstate(slave.fmu.serializeFMUstate(state)) if serialized else state)
+        for name, view in views.items():
+            assert view[0] == slave.get(name, 3 * H) and np.shares_memory(view, mirror(name))
+        assert views["broadcasts"][0] == 4
+        slave.fmu.freeFMUstate(state)
+    finally:
+        slave.close()
+
+
+@pytest.mark.fmu
+def test_a_fixed_pointer_that_moves_is_an_error(fmus):
+    """An FMU that changes a fixed pointer after Initialization Mode breaks FMI 2.0's rule for
+    calculated parameters; the master's recheck reports it instead of reading stale memory."""
+    slave = controller(fmus, "moving")
+    try:
+        binary = BinaryBlock(slave, "tau", 6, names=[f"tau[{i}]" for i in range(1, 7)])
+        binary.get(0.0)
+        slave.do_step(0.0, H)
+        binary.get(H)
+        binary._versions = BinaryBlock.RECHECK - 1  # the next new version is a recheck
+        binary._key = (binary._key[0] + 8, binary._key[1], binary._key[2])  # as if the FMU had moved it
+        slave.do_step(H, H)
+        with pytest.raises(SimulationError, match=r"moving\.tau: the FMU moved its buffer to 0x[0-9a-f]+ although "
+                                                  r"tau\.base\.lo/\.base\.hi/\.size are fixed"):
+            binary.get(2 * H)
     finally:
         slave.close()
 
@@ -178,15 +234,37 @@ def test_a_row_of_the_masters_sum_matrix_serves_as_the_buffer(fmus):
 
 
 @pytest.mark.fmu
-def test_other_hosts_see_standard_integer_variables(fmus):
-    md = read_model_description(str(fmus["formation_controller"]))
+@pytest.mark.parametrize(
+    "fmu, prefix, causality, variability",
+    [
+        ("formation_controller", "W_hat", "calculatedParameter", "fixed"),  # D62: the address of a port array
+        ("formation_controller", "tau", "calculatedParameter", "fixed"),
+        ("formation_controller", "broadcasts", "calculatedParameter", "fixed"),  # an Integer's float64 mirror
+        ("formation_controller", "mode", "calculatedParameter", "fixed"),
+        ("formation_controller", "funnel_violations", "calculatedParameter", "fixed"),
+        ("formation_controller", "record", "output", "discrete"),  # gathered when read: an OSMP output
+        ("formation_controller", "W_sum", "input", "discrete"),
+        ("formation_controller", "reference", "input", "discrete"),
+        ("formation_controller", "eta", "input", "discrete"),
+        ("auh_plant", "eta", "calculatedParameter", "fixed"),
+        ("auh_plant", "record", "output", "discrete"),
+        ("auh_plant", "tau", "input", "discrete"),
+        ("leader", "reference", "calculatedParameter", "fixed"),
+    ],
+)
+def test_other_hosts_see_standard_integer_variables(fmus, fmu, prefix, causality, variability):
+    """Three Integers per binary variable; the fixed ones are calculated parameters, which FMI 2.0
+    lists among the InitialUnknowns (and forbids to change after Initialization Mode)."""
+    md = read_model_description(str(fmus[fmu]))
     variables = {v.name: v for v in md.modelVariables}
-    for name, causality in (("W_hat", "output"), ("W_sum", "input")):
-        for suffix in SUFFIXES:
-            v = variables[f"{name}.{suffix}"]
-            assert (v.type, v.causality, v.variability) == ("Integer", causality, "discrete")
-            if causality == "input":
-                assert int(v.start) == 0  # default: the Real ports
+    initial_unknowns = {u.variable.name for u in md.initialUnknowns}
+    for suffix in SUFFIXES:
+        v = variables[f"{prefix}.{suffix}"]
+        assert (v.type, v.causality, v.variability) == ("Integer", causality, variability)
+        assert is_fixed(v) == (variability == "fixed")
+        assert (v.name in initial_unknowns) == (causality != "input")
+        if causality == "input":
+            assert int(v.start) == 0  # default: the Real ports
 
 
 @pytest.mark.fmu

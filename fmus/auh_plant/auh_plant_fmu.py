@@ -25,7 +25,7 @@ from auh_formation.fmi_ports import (
 )
 from auh_formation.kinematics import THETA_LIMIT
 from auh_formation.plant import plant_from_parameters
-from auh_formation.pointer_ports import GatheredOutput, PointerInput
+from auh_formation.pointer_ports import GatheredOutput, PointerInput, PointerOutput
 from auh_formation.vehicles import PARAMETER_INFO, VECTOR_FIELDS, Vehicle, vehicle
 
 
@@ -78,6 +78,9 @@ class AuhPlant(PortSlave):
         # OSMP-style pointer input (auh_formation.pointer_ports): a master in this process hands over
         # its buffer of tau once, copied into the tau ports at each doStep (no fmi2SetReal per step)
         self.tau_pointer = PointerInput(self, "tau", 6, "tau from the master's float64 buffer (order of the tau[i] ports)")
+        # the pose as a fixed pointer (D62): the port array itself, updated in place at every doStep
+        PointerOutput(self, "eta", self.eta, "eta as one float64 buffer (order of the eta[i] ports)",
+                      refresh=self._refresh_state, fixed=True)
         # every Real output, as a results table records them, read with one fmi2GetInteger a row (issue 12)
         GatheredOutput(self, "record", [self.eta, self.nu, self.eta_dot, self.F, self.tau_d, self.a_d],
                        "eta, nu, eta_dot, F, tau_d, a_d as one float64 buffer (in this order)", self._refresh)

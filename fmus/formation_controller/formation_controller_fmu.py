@@ -7,10 +7,12 @@ Next to the ``6 q`` Real ports of each, the weights have a pointer path (ASAM OS
 notional binary variable, :mod:`auh_formation.pointer_ports`) for a master in the same
 process, so 1,200 values need no per-value boxing:
 
-* Integer outputs ``W_hat.base.lo``, ``W_hat.base.hi``, ``W_hat.size``: the address (lower
+* Integers ``W_hat.base.lo``, ``W_hat.base.hi``, ``W_hat.size``: the address (lower
   and upper 32 bits, signed) and byte size of a contiguous float64 buffer holding what the
-  ``W_hat[j,k]`` Real outputs publish (row-major; with triggering the last broadcast); valid
-  within this process until the next fmi2DoStep or fmi2FreeInstance;
+  ``W_hat[j,k]`` Real outputs publish (row-major; with triggering the last broadcast). They are
+  calculated parameters of variability ``fixed``: the buffer is the ports' own array, updated
+  in place at every fmi2DoStep, at the same address (within this process) until
+  fmi2FreeInstance, so a master reads them once;
 * Integer inputs ``W_sum.base.lo``, ``W_sum.base.hi``, ``W_sum.size``: the address and byte
   size (``8 * 6 q``) of the master's float64 buffer of the neighbour sum, same order; when
   set, each fmi2DoStep reads ``W_sum`` from there instead of from the ``W_sum[j,k]`` Real
@@ -19,7 +21,10 @@ process, so 1,200 values need no per-value boxing:
 
 The per-step signals have the same path: the inputs ``reference.*`` (``eta_d`` then
 ``eta_d_dot``, 12 float64) and ``eta.*`` (6), copied into their Real ports at the start of each
-fmi2DoStep, and the output ``tau.*`` (the ``tau`` ports' own buffer).
+fmi2DoStep, and the fixed ``tau.*`` (the ``tau`` ports' own buffer, as ``W_hat.*``).
+
+The Integer outputs a master reads every step (``broadcasts``, ``mode``, ``funnel_violations``) have a
+fixed binary form each, ``<name>.base.lo/.base.hi/.size``: one float64 holding the value.
 
 With event triggering on (``trigger_abs`` or ``trigger_rel`` > 0) the ``W_hat`` outputs
 carry the last broadcast weights ``W_b`` (:mod:`auh_formation.broadcast`).
@@ -49,6 +54,9 @@ from auh_formation.fmi_ports import (
 from auh_formation.learning import Experience
 from auh_formation.pointer_ports import GatheredOutput, PointerInput, PointerOutput
 from auh_formation.rbf import NETWORK_INFO, NetworkShape
+
+#: Integer outputs with a fixed binary form each (one float64): what a master reads every step.
+COUNTS = ("broadcasts", "mode", "funnel_violations")
 
 MASS_UNITS = tuple(
     tuple("kg" if i < 3 and j < 3 else "kg.m2" if i >= 3 and j >= 3 else "kg.m" for j in range(6)) for i in range(6)
@@ -113,14 +121,20 @@ class FormationController(PortSlave):
         ports.scalar("switch_time", -1.0, OUTPUT, "s", "time of the switch to experience (-1 before)")
         ports.scalar("broadcasts", 0, OUTPUT, None, "weight broadcasts so far, the one at t0 included; without "
                      "triggering every change of the weights in use (each adaptive step, the switch to W_bar) is one")
-        PointerOutput(self, "W_hat", self.W_hat, "W_hat as one float64 buffer (order of the W_hat[j,k] ports)")
+        # fixed pointers (D62): the port arrays themselves, updated in place at every doStep
+        PointerOutput(self, "W_hat", self.W_hat, "W_hat as one float64 buffer (order of the W_hat[j,k] ports)",
+                      fixed=True)
         self.W_sum_pointer = PointerInput(self, "W_sum", 6 * nodes,
                                           "W_sum from the master's float64 buffer (order of the W_sum[j,k] ports)")
         # the per-step signals have the same path (issue 12: no fmi2SetReal / fmi2GetReal per step)
         self.reference_pointer = PointerInput(self, "reference", 12,
                                               "eta_d then eta_d_dot from the master's float64 buffer")
         self.eta_pointer = PointerInput(self, "eta", 6, "eta from the master's float64 buffer")
-        PointerOutput(self, "tau", self.tau, "tau as one float64 buffer (order of the tau[i] ports)")
+        PointerOutput(self, "tau", self.tau, "tau as one float64 buffer (order of the tau[i] ports)", fixed=True)
+        # the Integers a master reads every step, each mirrored as one float64 behind a fixed pointer (D62)
+        self._counts = np.zeros(len(COUNTS))
+        for i, name in enumerate(COUNTS):
+            PointerOutput(self, name, self._counts[i:i + 1], f"{name} as one float64", fixed=True)
         # what a results table records, read with one fmi2GetInteger a row (issue 12)
         GatheredOutput(self, "record", [self.tau, *self.diagnostics.values()],
                        f"tau, {', '.join(self.diagnostics)} as one float64 buffer (in this order)", refresh)
@@ -191,6 +205,14 @@ class FormationController(PortSlave):
         # eagerly: the W_hat.base pointer serves this buffer without a get call
         self.W_hat[:] = published(self.trigger, core.weights).ravel()
         self._stale = True
+        self._mirror_counts()
+
+    def _mirror_counts(self):
+        self._counts[:] = [getattr(self, name) for name in COUNTS]
+
+    def _set_fmu_state(self, state):
+        super()._set_fmu_state(state)
+        self._mirror_counts()  # the mirrors are not part of the state: they follow the restored Integers
 
     def _refresh(self):
         if self._stale:

@@ -1,6 +1,9 @@
 """FMI 2.0 co-simulation slave: the formation's virtual leader (reference trajectory).
 
 A thin adapter over :mod:`auh_formation.trajectories`; see docs/fmus/leader.md for ports.
+Next to the Real outputs, the fixed pointer ``reference.base.lo/.base.hi/.size`` (calculated
+parameters) gives a master in this process the address of ``eta_d`` then ``eta_d_dot`` as 12
+float64, updated in place at every fmi2DoStep (docs/deviations.md D62).
 """
 
 import numpy as np
@@ -16,6 +19,7 @@ from auh_formation.fmi_ports import (
     PortSlave,
     fail,
 )
+from auh_formation.pointer_ports import PointerOutput
 from auh_formation.trajectories import TRAJECTORIES, Orbit, trajectory_from_parameters
 
 
@@ -43,11 +47,16 @@ class Leader(PortSlave):
         ports.scalar("psi_0", orbit.psi_0, PARAMETER, "rad", "orbit: yaw at t = 0")
         ports.scalar("psi_rate", orbit.psi_rate, PARAMETER, "rad/s", "orbit: yaw rate")
         refresh = self._refresh_initial
-        self.eta_d = ports.vector("eta_d", np.zeros(6), OUTPUT, POSE_UNITS, "leader pose", DOF_NAMES, refresh=refresh)
+        signals = np.zeros(18)  # the three outputs in one array: the `reference` pointer serves eta_d, eta_d_dot
+        self.eta_d = ports.vector("eta_d", np.zeros(6), OUTPUT, POSE_UNITS, "leader pose", DOF_NAMES, refresh=refresh,
+                                  out=signals[:6])
         self.eta_d_dot = ports.vector("eta_d_dot", np.zeros(6), OUTPUT, VELOCITY_UNITS, "leader pose rate", DOF_NAMES,
-                                      refresh=refresh)
+                                      refresh=refresh, out=signals[6:12])
         self.eta_d_ddot = ports.vector("eta_d_ddot", np.zeros(6), OUTPUT, ACCELERATION_UNITS, "leader pose acceleration",
-                                       DOF_NAMES, refresh=refresh)
+                                       DOF_NAMES, refresh=refresh, out=signals[12:])
+        # a fixed pointer (D62, auh_formation.pointer_ports): what a controller's reference input takes
+        PointerOutput(self, "reference", signals[:12], "eta_d then eta_d_dot as one float64 buffer",
+                      refresh=refresh, fixed=True)
         self.reference = None
 
     def exit_initialization_mode(self):

@@ -72,7 +72,7 @@ RECORDED = {
 
 #: The OSMP-style pointer output holding a role's recorded Reals in :data:`RECORDED`'s order, read
 #: instead of them when the FMU has it and the Reals recorded are exactly those it holds.
-RECORD_BINARY = {"plant": "record", "controller": "record"}
+RECORD_BINARY = {"plant": "record", "controller": "record", "leader": "reference"}
 
 #: The controller's ``mode`` output in experience mode (weights in use: W_bar).
 MODE_EXPERIENCE = 2
@@ -84,9 +84,11 @@ REVISION = "broadcasts"
 #: (auh_formation.pointer_ports); the master uses them within its process when the FMU has them.
 BINARY = ("W_hat", "W_sum")
 
-#: The same for the per-step signals: the controller's inputs ``reference`` (eta_d, eta_d_dot) and
-#: ``eta`` and its output ``tau``, and the plant's input ``tau`` (no fmi2SetReal / fmi2GetReal per step).
-SIGNAL_BINARY = {"controller": ("reference", "eta", "tau"), "plant": ("tau",)}
+#: The same for the per-step signals (no fmi2SetReal / fmi2GetReal per step): the controller's inputs
+#: ``reference`` (eta_d, eta_d_dot) and ``eta`` and its output ``tau``, the plant's input ``tau`` and
+#: output ``eta``, and the leader's output ``reference``. The outputs are fixed pointers (D62): read
+#: once, after Initialization Mode.
+SIGNAL_BINARY = {"controller": ("reference", "eta", "tau"), "plant": ("tau", "eta"), "leader": ("reference",)}
 
 
 def vector(name: str, n: int = DOF) -> list[str]:
@@ -173,9 +175,12 @@ class Formation:
         ``t_f`` and ``t_b`` (infinite if the FMU has none)."""
         t_f = np.nan_to_num(self.controller_values(execution, "t_f"), nan=math.inf)
         t_b = np.nan_to_num(self.controller_values(execution, "t_b"), nan=math.inf)
-        plants = [execution.block(a.plant, vector("eta")) for a in self.agents]
-        # the block the controllers' connection reads too, so one fmi2GetReal serves both
-        leader = execution.block("leader", vector("eta_d") + vector("eta_d_dot"))
+        # through the connections' fixed pointers where the FMUs have them (no FMI call a step), else the
+        # blocks the controllers' connections read too, so one fmi2GetReal serves both
+        eta = pointer_prefix(self.descriptions["plant"], SIGNAL_BINARY["plant"][1])
+        reference = pointer_prefix(self.descriptions["leader"], SIGNAL_BINARY["leader"][0])
+        plants = [execution.block(a.plant, vector("eta"), 1, eta) for a in self.agents]
+        leader = execution.block("leader", vector("eta_d") + vector("eta_d_dot"), 1, reference)
         return TrackingMonitor(np.array([a.offset for a in self.agents]), t_f, t_b, plants, leader)
 
     def communication_monitor(self, execution) -> CommunicationMonitor | None:
@@ -261,7 +266,8 @@ def formation(scenario: Scenario, fmus: dict[str, Path], descriptions: dict, run
     simulators, agents, connections = [], [], []
     roles = {"leader": "leader"}
     reference, eta_in, tau_out = (pointer_prefix(descriptions["controller"], p) for p in SIGNAL_BINARY["controller"])
-    (tau_in,) = (pointer_prefix(descriptions["plant"], p) for p in SIGNAL_BINARY["plant"])
+    tau_in, eta_out = (pointer_prefix(descriptions["plant"], p) for p in SIGNAL_BINARY["plant"])
+    (reference_out,) = (pointer_prefix(descriptions["leader"], p) for p in SIGNAL_BINARY["leader"])
     for i, agent in enumerate(scenario.agents):
         plant, ctrl = f"{agent.name}_plant", f"{agent.name}_controller"
         plant_values = {**scenario.plant_parameters, **agent.plant_parameters, "eta0": agent.eta0.tolist(),
@@ -283,8 +289,10 @@ def formation(scenario: Scenario, fmus: dict[str, Path], descriptions: dict, run
         roles.update({plant: "plant", ctrl: "controller"})
         connections += [
             Connection("leader", tuple(vector("eta_d") + vector("eta_d_dot")), ctrl,
-                       tuple(vector("eta_d") + vector("eta_d_dot")), target_binary=reference),
-            Connection(plant, tuple(vector("eta")), ctrl, tuple(vector("eta")), target_binary=eta_in),
+                       tuple(vector("eta_d") + vector("eta_d_dot")), source_binary=reference_out,
+                       target_binary=reference),
+            Connection(plant, tuple(vector("eta")), ctrl, tuple(vector("eta")), source_binary=eta_out,
+                       target_binary=eta_in),
             Connection(ctrl, tuple(vector("tau")), plant, tuple(vector("tau")), source_binary=tau_out,
                        target_binary=tau_in),
         ]

@@ -25,7 +25,8 @@ from fmpy.fmi2 import (
     fmi2ValueReference,
 )
 
-from auh_formation.pointer_ports import float64_view, join_address, pointer_triple, split_address
+from auh_formation.pointer_ports import (float64_view, has_pointer, is_fixed, join_address, pointer_triple,
+                                         split_address)
 
 STATUS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
 _UNPACKED: dict[str, str] = {}
@@ -277,10 +278,17 @@ class Slave:
         """A function ``read(t) -> int`` of the Integer ``name``, through :meth:`integers`.
 
         Like :meth:`RealBlock.get` it reads only if the instance stepped or had an input set
-        since the last read; the readers of every watched Integer share that one read."""
+        since the last read; the readers of every watched Integer share that one read. An Integer
+        with a fixed binary form of its own (``<name>.base.lo/.base.hi/.size``, one float64 holding
+        its value, D62) is read through that: no FMI call a step."""
         if name not in self._integers:
-            (i,) = self.watch_integers([name])
-            self._integers[name] = lambda t: self.integers(t)[i]
+            self.reference(name, "Integer")  # a clear error for a missing or non-Integer variable
+            if has_pointer(self.variables, name) and is_fixed(self.variables[f"{name}.base.lo"]):
+                mirror = BinaryBlock(self, name, 1, names=[name], kind="Integer")
+                self._integers[name] = lambda t: int(mirror.get(t)[0])
+            else:
+                (i,) = self.watch_integers([name])
+                self._integers[name] = lambda t: self.integers(t)[i]
         return self._integers[name]
 
     def watch_integers(self, names) -> list[int]:
@@ -363,33 +371,50 @@ class BinaryBlock:
       reads (at t_0 many outputs can still be alike, e.g. zero) and the first at any new address
       are compared with ``fmi2GetReal`` of those Real variables: an FMU whose buffer holds other
       values, or another order, is an error.
+    * A **fixed** output (the three Integers are calculated parameters of variability ``fixed``,
+      :func:`~auh_formation.pointer_ports.is_fixed`: FMI 2.0 forbids them to change after
+      Initialization Mode) is read like an unwatched one until the instance has left
+      Initialization Mode, then once more, and from then on only its buffer: no FMI call at all.
+      Every :attr:`RECHECK` th new version the three are read again and the values compared with
+      ``fmi2GetReal`` (an FMU that moved its buffer all the same is an error, not wrong numbers).
     * For **inputs**, :attr:`values` is the master's buffer of ``count`` float64 (its own,
       or ``values``, e.g. a row of the master's neighbour-sum matrix, which must stay alive
       while attached); :meth:`attach` hands its address to the FMU once (one
       fmi2SetInteger), after which the master only updates :attr:`values` in place before
       each doStep. :meth:`detach` switches the FMU back to its Real ports.
 
-    ``names`` (optional) are the Real variables the buffer stands for, named in errors.
+    ``names`` (optional) are the variables the buffer stands for, named in errors: Reals, or with
+    ``kind="Integer"`` Integers (each held as a float64, exact up to 2**53), checked with
+    ``fmi2GetInteger``.
     """
 
     CHECKED_READS = 2  #: reads at new versions compared with fmi2GetReal (see the class docstring)
+    RECHECK = 1000  #: a fixed output's pointer and values are checked again every this many versions
 
     def __init__(self, slave: Slave, name: str, count: int, values: np.ndarray | None = None, names=None,
-                 watch: bool = True):
-        self.slave, self.name, self.count = slave, name, count
-        self.reals = list(names) if names is not None else None  # the Real variables it stands for
+                 watch: bool = True, kind: str = "Real"):
+        self.slave, self.name, self.count, self.kind = slave, name, count, kind
+        self.reals = list(names) if names is not None else None  # the variables it stands for (of `kind`)
         self.names = self.reals or [f"{name}[{i}]" for i in range(count)]  # for errors
         pointer = pointer_triple(name)
         refs = [slave.reference(n, "Integer") for n in pointer]
+        fixed = [is_fixed(slave.variables[n]) for n in pointer]
+        if len(set(fixed)) != 1:
+            raise SimulationError(f"{slave.name}.{name}: base.lo, base.hi and size must all be fixed calculated "
+                                  "parameters or none", slave.name, math.nan)
+        self.fixed = fixed[0]
         self.causality = slave.variables[pointer[0]].causality
+        self.output = self.fixed or self.causality == "output"
         self.values = None
-        self.watched = watch and self.causality == "output"
+        self.watched = watch and self.output and not self.fixed
         if self.watched:  # read with the instance's other watched Integers
             self._indices = slave.watch_integers(pointer)
         else:  # an output read by this block when it is read, or the master's buffer of an input
             self._indices = (0, 1, 2)
             self.vr, self.ints = (fmi2ValueReference * 3)(*refs), (fmi2Integer * 3)()
-        if self.causality != "output":  # the master's buffer: its own, or one it passes (e.g. a row of A @ W)
+        self._settled = False  # the pointer was read after Initialization Mode (what a fixed output needs)
+        self._versions = 0  # new versions seen (when a fixed output is checked again)
+        if not self.output:  # the master's buffer: its own, or one it passes (e.g. a row of A @ W)
             self.values = np.zeros(count) if values is None else values
             if not (self.values.dtype == np.float64 and self.values.flags.c_contiguous and self.values.size == count):
                 raise ValueError(f"{slave.name}.{name}: the buffer must be {count} contiguous float64")
@@ -400,9 +425,20 @@ class BinaryBlock:
         """The FMU's buffer as a read-only float64 view of ``count`` values (outputs)."""
         slave = self.slave
         if self.version != slave.version:
-            ints = slave.integers(t) if self.watched else self._read_pointer(t)
-            i, j, k = self._indices
-            key = (ints[i], ints[j], ints[k])  # lo, hi, size: read every step, a new view only when they move
+            self._versions += 1
+            settled = self.fixed and self._settled
+            if settled and self._versions % self.RECHECK:
+                key = self._key  # a fixed pointer, read after Initialization Mode: the buffer only
+            else:
+                key = self._pointer(t)
+                if settled:  # a recheck of a fixed pointer: the same address, and the values (below)
+                    if key != self._key:
+                        raise SimulationError(f"{slave.name}.{self.name}: the FMU moved its buffer to "
+                                              f"{join_address(key[0], key[1]):#x} although {self.name}.base.lo/"
+                                              ".base.hi/.size are fixed", slave.name, t)
+                    if self.reals is not None:
+                        self._checks_left = max(self._checks_left, 1)
+                self._settled = slave.initialized
             if key != self._key:
                 address, size = join_address(key[0], key[1]), key[2]
                 if address == 0 or size != 8 * self.count:
@@ -420,6 +456,12 @@ class BinaryBlock:
             self.version = slave.version
         return self.values
 
+    def _pointer(self, t: float) -> tuple[int, int, int]:
+        """``(base.lo, base.hi, size)`` as the FMU gives them now."""
+        ints = self.slave.integers(t) if self.watched else self._read_pointer(t)
+        i, j, k = self._indices
+        return ints[i], ints[j], ints[k]
+
     def _read_pointer(self, t: float):
         slave = self.slave
         status = slave.fmu.dll.fmi2GetInteger(slave.component, self.vr, 3, self.ints)
@@ -428,15 +470,19 @@ class BinaryBlock:
         return self.ints
 
     def _check(self, t: float) -> None:
-        """The view against fmi2GetReal of the Real variables the buffer stands for (equal values)."""
-        real = self.slave.block(self.reals).get(t)  # raises for a non-finite value
+        """The view against fmi2GetReal (or fmi2GetInteger) of the variables the buffer stands for."""
+        if self.kind == "Integer":
+            real = np.array([self.slave.get(n, t) for n in self.reals], dtype=float)
+        else:
+            real = self.slave.block(self.reals).get(t)  # raises for a non-finite value
         differ = np.flatnonzero(real != self.values)
         if differ.size:
             i = int(differ[0])
             raise SimulationError(
                 f"{self.slave.name}.{self.name}: the FMU's buffer does not hold the values of {self.reals[0]}.."
-                f"{self.reals[-1]}: {self.reals[i]} is {real[i]!r} by fmi2GetReal and {self.values[i]!r} in the buffer "
-                "(its binary variable must hold exactly these Real variables, in this order)", self.slave.name, t)
+                f"{self.reals[-1]}: {self.reals[i]} is {real[i]!r} by fmi2Get{self.kind} and {self.values[i]!r} in the "
+                f"buffer (its binary variable must hold exactly these {self.kind} variables, in this order)",
+                self.slave.name, t)
 
     def attach(self, t: float) -> None:
         """Give the FMU the address of :attr:`values` (inputs); it reads them at each doStep."""

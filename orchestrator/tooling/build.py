@@ -4,7 +4,7 @@
 :mod:`auh_formation` maths package (the one implementation of every equation) and the
 FMU's resources. It then completes what pythonfmu leaves out of modelDescription.xml, so
 that ``fmpy.validation.validate_fmu`` reports nothing: ``UnitDefinitions`` for every
-unit used and ``ModelStructure/InitialUnknowns`` listing the outputs. An FMU is rebuilt
+unit used and ``ModelStructure/InitialUnknowns`` listing the outputs and calculated parameters. An FMU is rebuilt
 only when one of its inputs (sources, resources, options, tool versions) has changed.
 
 Each FMU carries its own copy of the maths package under a private name
@@ -263,7 +263,8 @@ def source_model_description(spec: FmuSpec):
 
 
 def complete_model_description(xml: bytes) -> bytes:
-    """Add UnitDefinitions and ModelStructure/InitialUnknowns to a pythonfmu modelDescription."""
+    """Add UnitDefinitions and ModelStructure/InitialUnknowns (outputs and calculated parameters) to a
+    pythonfmu modelDescription."""
     root = ET.fromstring(xml)
     variables = root.find("ModelVariables")
     used = sorted({real.get("unit") for real in variables.iter("Real") if real.get("unit")})
@@ -280,11 +281,12 @@ def complete_model_description(xml: bytes) -> bytes:
         root.insert(position, definitions)
     structure = root.find("ModelStructure")
     if structure.find("InitialUnknowns") is None:
-        outputs = structure.find("Outputs")
-        if outputs is not None:
+        # FMI 2.0 (sec. 2.2.8): the outputs and the calculated parameters, in ascending index order
+        indices = [i for i, v in enumerate(variables, 1) if v.get("causality") in ("output", "calculatedParameter")]
+        if indices:
             initial = ET.SubElement(structure, "InitialUnknowns")
-            for unknown in outputs:
-                ET.SubElement(initial, "Unknown", index=unknown.get("index"))
+            for index in indices:
+                ET.SubElement(initial, "Unknown", index=str(index))
     ET.indent(root)
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
 

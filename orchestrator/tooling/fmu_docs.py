@@ -30,7 +30,10 @@ INTRO = {
         "Integer inputs `tau.base.lo`, `tau.base.hi`, `tau.size` (48 bytes; 0, the default: the Real ports): each "
         "doStep then copies it into the `tau` ports first. The Integer outputs `record.*` point at one float64 "
         "buffer of every Real output (`eta`, `nu`, `eta_dot`, `F`, `tau_d`, `a_d`, 36 values), filled when "
-        "`record.base.lo` is read: a results table reads all of them with one fmi2GetInteger.",
+        "`record.base.lo` is read: a results table reads all of them with one fmi2GetInteger. The calculated "
+        "parameters `eta.*` (variability fixed) give the address of the `eta` ports' own array, updated in place at "
+        "every doStep and at the same address until fmi2FreeInstance: a master in the process reads them once and "
+        "then the pose without any FMI call.",
     ),
     "formation_controller": (
         "Formation controller",
@@ -46,12 +49,16 @@ INTRO = {
         "`q` is fixed when the FMU is built (`auh-formation build --nodes Q`). A master in the same process may skip "
         "the 2 x 6q Real weight ports: following ASAM OSMP's binary variable, the Integer outputs `W_hat.base.lo`, "
         "`W_hat.base.hi`, `W_hat.size` give the address (lower and upper 32 bits, signed) and byte size of a float64 "
-        "buffer with the weights in the order of the `W_hat[j,k]` ports, valid until the next doStep or free; writing "
+        "buffer with the weights in the order of the `W_hat[j,k]` ports; they are calculated parameters of "
+        "variability fixed, since the buffer is the ports' own array, updated in place at every doStep, at the same "
+        "address until fmi2FreeInstance (a master reads them once). Writing "
         "the address and size (8 x 6q bytes) of the master's own neighbour-sum buffer to the Integer inputs "
         "`W_sum.base.lo`, `W_sum.base.hi`, `W_sum.size` makes each doStep read `W_sum` from there instead of the "
         "`W_sum[j,k]` Real inputs (size 0, the default: the Real ports; `orchestrator.master.slave.BinaryBlock`). "
         "The per-step signals have the same path: the inputs `reference.*` (a buffer of `eta_d` then `eta_d_dot`, 12 "
-        "float64) and `eta.*` (6), copied into their Real ports at the start of each doStep, and the output `tau.*`. "
+        "float64) and `eta.*` (6), copied into their Real ports at the start of each doStep, and the fixed `tau.*`. "
+        "So do the Integer outputs a master reads every step: `broadcasts.*`, `mode.*` and `funnel_violations.*` "
+        "each point at one float64 holding the Integer's value (fixed). "
         "The output `record.*` points at `tau`, `e1`, `z1`, `z2`, `beta`, `x2_hat`, `d_hat` and `F_hat` in one "
         "buffer (48 float64), filled when `record.base.lo` is read, for a results table.",
     ),
@@ -61,7 +68,10 @@ INTRO = {
         "(default: the paper's Table 2, `[30 sin 0.1t + 20 cos 0.1t, 20 sin 0.1t - 30 cos 0.1t, 0, 0, 0, 0.1t]`, "
         "radius sqrt(1300) m, period 20 pi s, 3.6 m/s); `trajectory = table` splines a CSV "
         "`time,x,y,z,phi,theta,psi` (C2 cubic spline, its derivatives exact), by default the shipped "
-        "`lawnmower_survey.csv` (5 legs of 60 m at 1.5 m/s).",
+        "`lawnmower_survey.csv` (5 legs of 60 m at 1.5 m/s). The calculated parameters `reference.*` (variability "
+        "fixed, after ASAM OSMP's binary variable) give the address of `eta_d` then `eta_d_dot` as 12 float64, "
+        "updated in place at every doStep: a master in the process reads them once, then the signals without any "
+        "FMI call.",
     ),
 }
 
@@ -144,13 +154,15 @@ def page(name: str, md) -> str:
         "| name | value references | causality | type | unit | default | description |",
         "|---|---|---|---|---|---|---|",
     ]
-    for causality in ("input", "output", "parameter", "local"):
+    for causality in ("input", "output", "calculatedParameter", "parameter", "local"):
         for base, variables in _families(md).items():
             if variables[0].causality != causality:
                 continue
             refs = [v.valueReference for v in variables]
             vr = str(refs[0]) if len(refs) == 1 else f"{refs[0]}-{refs[-1]}"
-            kind = variables[0].type + (" (constant)" if variables[0].variability == "constant" else "")
+            variability = variables[0].variability
+            kind = variables[0].type + (f" ({variability})" if variability in ("constant", "fixed")
+                                        and causality != "parameter" else "")
             lines.append(f"| {_name(base, variables)} | {vr} | {causality} | {kind} | {_units(variables)} | "
                          f"{_start(variables)} | {_description(variables)} |")
     lines += ["", HOSTS.format(name=name, requirements=", ".join(REQUIREMENTS.split()))]

@@ -20,10 +20,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import hydrodynamics as hd
-from .codegen import compile_function, kernels, key_of, linear_combination, literal
+from .codegen import CACHE_SIZE, compile_function, kernels, key_of, linear_combination, literal
 from .errors import ParameterError
 from .kinematics import THETA_LIMIT, check_pitch
 from .vehicles import VECTOR_FIELDS, Vehicle
+
+
+#: ``(id(constants), compile) -> (constants, k_u, theta_limit, kernel)``: a model's compiled functions
+#: by the identity of its constants (:meth:`PlantModel._kernel`), so the model itself holds only data.
+_BOUND: dict[tuple, tuple] = {}
 
 
 @dataclass
@@ -90,9 +95,17 @@ class PlantModel:
         return self._kernel(compile_rhs)
 
     def _kernel(self, compile):
-        """``compile(*constants, k_u, theta_limit)``, looked up by the key of what it is built from."""
+        """``compile(*constants, k_u, theta_limit)``, looked up by the key of what it is built from, and
+        remembered for this very ``_constants`` tuple (a step asks for it: one dictionary lookup)."""
         k_u, limit, constants = self.uncertainty_gain, self.theta_limit, self._constants
-        return kernels.get((compile.__name__, key_of(constants), k_u, limit), lambda: compile(*constants, k_u, limit))
+        entry = _BOUND.get((id(constants), compile))
+        if entry is None or entry[0] is not constants or entry[1] != k_u or entry[2] != limit:
+            if len(_BOUND) >= CACHE_SIZE:
+                _BOUND.pop(next(iter(_BOUND)))
+            kernel = kernels.get((compile.__name__, key_of(constants), k_u, limit),
+                                 lambda: compile(*constants, k_u, limit))
+            entry = _BOUND[(id(constants), compile)] = (constants, k_u, limit, kernel)  # holds the tuple: no id reuse
+        return entry[3]
 
     def _loads(self, t: float, tau) -> tuple[float, ...]:
         """``tau + k_d tau_d(t)`` as floats."""

@@ -155,6 +155,7 @@ class PointerInput:
     def __init__(self, slave, name: str, count: int, description: str):
         self.name, self.count, self.values = name, count, [0, 0, 0]
         self._view, self._stale = None, True
+        self._parts = (None, ())  # (the view, its slices) of the last read_into: sliced once per view
         inp = Fmi2Causality.input
         for i, (suffix, text) in enumerate((("base.lo", "lower 32 bits of the address (OSMP binary variable; 0 = "
                                                          "use the Real ports)"),
@@ -188,7 +189,8 @@ class PointerInput:
         for, in order), so that the ports, and the FMU state, hold the values the step uses."""
         view = self.view()
         if view is not None:
-            start = 0
-            for array in arrays:
-                array[:] = view[start:start + array.size]
-                start += array.size
+            if self._parts[0] is not view or len(self._parts[1]) != len(arrays):
+                bounds = np.cumsum([0] + [a.size for a in arrays])
+                self._parts = (view, tuple(view[a:b] for a, b in zip(bounds[:-1], bounds[1:])))
+            for array, part in zip(arrays, self._parts[1]):
+                array[:] = part

@@ -431,3 +431,24 @@ def closed_loop_inputs_for_kernels():
     from bench_core import closed_loop_inputs
 
     return closed_loop_inputs(80)
+
+
+def test_a_plant_model_finds_the_kernel_of_its_current_gains():
+    """The plant's compiled functions are remembered per constants tuple (one lookup a step), but a
+    changed ``uncertainty_gain`` or ``theta_limit`` still gets the function compiled for it."""
+    import copy
+
+    model = PlantModel(vehicle("paper_disc"))
+    x, tau = np.linspace(0.1, 0.6, 12), np.array([20.0, -5.0, 3.0, 0.5, -0.2, 1.0])
+    first = model._rhs_function()
+    assert model._rhs_function() is first
+    reference = model.rhs(0.3, x, tau)
+    model.uncertainty_gain = 0.0
+    assert model._rhs_function() is not first
+    changed = model.rhs(0.3, x, tau)
+    assert not np.array_equal(changed, reference)
+    assert_array_equal(changed, PlantModel(vehicle("paper_disc"), uncertainty_gain=0.0).rhs(0.3, x, tau))
+    model.uncertainty_gain = 1.0
+    assert_array_equal(model.rhs(0.3, x, tau), reference)
+    twin = copy.deepcopy(model)  # a restored FMU state: the same function
+    assert twin._rhs_function() is first

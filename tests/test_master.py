@@ -229,3 +229,29 @@ def test_the_osp_export_of_the_paper_scenario_reproduces_its_run(tmp_path):
             assert np.abs(a[column] - b[column]).max() <= 1e-9, column
         assert_allclose(a[f"{agent}_controller.tau[1]"], b[f"{agent}_controller.tau[1]"], rtol=1e-12, atol=1e-9)
     assert np.abs(a["auh1_plant.eta[1]"] - a["auh1_plant.eta[1]"][0]).max() > 1.0  # the formation really moved
+
+
+@pytest.mark.parametrize("size", [6, 64, 65, 1200])  # a Python sum up to 64 values, a dot product above
+@pytest.mark.parametrize(
+    "position, value",
+    [(None, None), (0, np.nan), (-1, np.inf), (3, -np.inf), (slice(0, 2), (np.inf, -np.inf)), (None, 1e307)],
+    ids=["finite", "nan-first", "inf-last", "minus-inf", "inf-minus-inf", "huge"],
+)
+# numpy's warnings of the sum itself ('huge' overflows, inf - inf is invalid), as with .sum() before
+@pytest.mark.filterwarnings("ignore:overflow encountered", "ignore:invalid value encountered")
+def test_a_block_read_names_its_first_value_that_is_not_finite(size, position, value):
+    """``check_finite`` against numpy's own ``isfinite``: the first culprit named, finite values passed
+    however large (their sum overflows, which only sends the check to the exact path)."""
+    from orchestrator.master.slave import SimulationError, check_finite
+
+    values = np.linspace(-3.0, 5.0, size)
+    if value is not None:
+        values[slice(None) if position is None else position] = value
+    assert np.isfinite(values).all() == (position is None)
+    names = [f"x[{i + 1}]" for i in range(size)]
+    bad = np.flatnonzero(~np.isfinite(values))
+    if bad.size == 0:
+        check_finite("inst", names, values, 0.5)
+    else:
+        with pytest.raises(SimulationError, match=rf"inst\.x\[{bad[0] + 1}\] is not finite \((nan|-?inf)\) at t = 0\.5 s"):
+            check_finite("inst", names, values, 0.5)

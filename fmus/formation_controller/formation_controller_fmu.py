@@ -55,7 +55,8 @@ from auh_formation.learning import Experience
 from auh_formation.pointer_ports import GatheredOutput, PointerInput, PointerOutput
 from auh_formation.rbf import NETWORK_INFO, NetworkShape
 
-#: Integer outputs with a fixed binary form each (one float64): what a master reads every step.
+#: Integer outputs with a fixed binary form each (one float64): what a master reads every step
+#: (mirrored in this order by ``FormationController._mirror_counts``).
 COUNTS = ("broadcasts", "mode", "funnel_violations")
 
 MASS_UNITS = tuple(
@@ -208,7 +209,8 @@ class FormationController(PortSlave):
         self._mirror_counts()
 
     def _mirror_counts(self):
-        self._counts[:] = [getattr(self, name) for name in COUNTS]
+        counts = self._counts  # (one item at a time: a third of a slice assignment's cost)
+        counts[0], counts[1], counts[2] = self.broadcasts, self.mode, self.funnel_violations
 
     def _set_fmu_state(self, state):
         super()._set_fmu_state(state)

@@ -119,11 +119,22 @@ class SimulationError(RuntimeError):
         self.instance, self.time = instance, time
 
 
+_ONES: dict[int, np.ndarray] = {}  # vectors of ones by length, for check_finite
+
+
 def check_finite(instance: str, names, values: np.ndarray, t: float) -> None:
-    """Raise :class:`SimulationError` naming the first non-finite of ``values`` (``names``: one name each)."""
+    """Raise :class:`SimulationError` naming the first non-finite of ``values`` (1-D; ``names``: one name each)."""
     # one cheap test; find the culprit only if it fails. A Python sum of a short list costs a third of
-    # numpy's .sum() (whose per-call cost dominates below some 50 values): this runs for every block read
-    if not math.isfinite(sum(values.tolist()) if values.size <= 64 else values.sum()):
+    # numpy's .sum() (whose per-call cost dominates below some 50 values); on longer blocks the same
+    # sum as a dot product with ones costs half of .sum() (no Python wrapper). This runs for every block read.
+    if values.size <= 64:
+        finite = math.isfinite(sum(values.tolist()))
+    else:
+        ones = _ONES.get(values.size)
+        if ones is None:
+            ones = _ONES[values.size] = np.ones(values.size)
+        finite = math.isfinite(values.dot(ones))
+    if not finite:
         bad = np.flatnonzero(~np.isfinite(values))
         if bad.size:  # (a sum of finite values can overflow too)
             raise SimulationError(f"{instance}.{names[bad[0]]} is not finite ({values[bad[0]]}) at t = {t:.6g} s", instance, t)

@@ -168,7 +168,8 @@ class PortMap:
             array = out
             array[:] = values.ravel()
         else:
-            raise ValueError(f"{name}: out must be {values.size} contiguous float64")
+            raise ValueError(f"{name}: out must be {values.size} contiguous float64, got {out.size} "
+                             f"{'contiguous' if out.flags.c_contiguous else 'strided'} {out.dtype}")
         n = array.size
         unit_list = [units] * n if units is None or isinstance(units, str) else list(units)
         first = len(self.slave.vars)

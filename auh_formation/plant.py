@@ -100,7 +100,7 @@ class PlantModel:
         k_u, limit, constants = self.uncertainty_gain, self.theta_limit, self._constants
         entry = _BOUND.get((id(constants), compile))
         if entry is None or entry[0] is not constants or entry[1] != k_u or entry[2] != limit:
-            if len(_BOUND) >= CACHE_SIZE:
+            if len(_BOUND) >= CACHE_SIZE and (id(constants), compile) not in _BOUND:
                 _BOUND.pop(next(iter(_BOUND)))
             kernel = kernels.get((compile.__name__, key_of(constants), k_u, limit),
                                  lambda: compile(*constants, k_u, limit))

@@ -149,13 +149,17 @@ class PointerInput:
 
     ``values`` holds ``[lo, hi, size]`` (a list, so it can be part of the FMU state). The view
     of the buffer is worked out again only after one of the three was set: a slave asks for it
-    at every doStep.
+    at every doStep. ``ports`` (optional): the Real ports the buffer stands for, in order
+    (``count`` values in all), which :meth:`read` fills from it.
     """
 
-    def __init__(self, slave, name: str, count: int, description: str):
+    def __init__(self, slave, name: str, count: int, description: str, ports=()):
         self.name, self.count, self.values = name, count, [0, 0, 0]
+        self.ports = tuple(ports)
+        if self.ports and sum(a.size for a in self.ports) != count:
+            raise ValueError(f"{name}: the ports hold {sum(a.size for a in self.ports)} values, the buffer {count}")
         self._view, self._stale = None, True
-        self._parts = (None, ())  # (the view, its slices) of the last read_into: sliced once per view
+        self._parts = ()  # the view cut into the ports' slices (when the view changes)
         inp = Fmi2Causality.input
         for i, (suffix, text) in enumerate((("base.lo", "lower 32 bits of the address (OSMP binary variable; 0 = "
                                                          "use the Real ports)"),
@@ -181,16 +185,14 @@ class PointerInput:
                 raise ValueError(f"{self.name}.size: {size} bytes, expected {8 * self.count} ({self.count} float64) "
                                  "or 0 to use the Real ports")
             self._view = None if size == 0 or address == 0 else float64_view(address, size)
+            bounds = np.cumsum([0] + [a.size for a in self.ports])
+            self._parts = () if self._view is None else tuple(self._view[a:b] for a, b in zip(bounds[:-1], bounds[1:]))
             self._stale = False
         return self._view
 
-    def read_into(self, *arrays: np.ndarray) -> None:
-        """Copy the master's buffer, when one is in use, into ``arrays`` (the Real ports it stands
-        for, in order), so that the ports, and the FMU state, hold the values the step uses."""
-        view = self.view()
-        if view is not None:
-            if self._parts[0] is not view or len(self._parts[1]) != len(arrays):
-                bounds = np.cumsum([0] + [a.size for a in arrays])
-                self._parts = (view, tuple(view[a:b] for a, b in zip(bounds[:-1], bounds[1:])))
-            for array, part in zip(arrays, self._parts[1]):
-                array[:] = part
+    def read(self) -> None:
+        """Copy the master's buffer, when one is in use, into the ports, so that the ports, and the
+        FMU state, hold the values the step uses."""
+        if self.view() is not None:
+            for port, part in zip(self.ports, self._parts):
+                port[:] = part

@@ -11,7 +11,8 @@ Modes, each run through the FMUs (``orchestrator.runner``) and directly (``orche
 
 Prints medians over ``--repeat`` runs of the stepping loop's wall time (instantiation and
 the FMU build excluded) and the ratios the issue asks for: FMI overhead (co-simulation /
-direct) and experience / adaptive. With ``--json`` it prints one JSON object instead,
+direct: the ratio of the medians, and the median of each run's ratio to the direct run right
+after it, ``paired``) and experience / adaptive. With ``--json`` it prints one JSON object instead,
 ``{"adaptive": {"cosim_s": .., "direct_s": .., ...}, "experience": {...}, "as_shipped": {...}}``
 (anything the runs print goes to stderr). The paper: 97.62 s adaptive, 83.67 s experience
 (ratio 0.857), MATLAB 2021a on an i5-11400.
@@ -60,6 +61,9 @@ def measure(mode: str, repeat: int, stop_time: float, experience_dir, work: Path
     return {
         "cosim_s": statistics.median(cosim), "direct_s": statistics.median(direct),
         "overhead": statistics.median(cosim) / statistics.median(direct),
+        # each direct run follows its co-simulation in the same process: a paired ratio is less
+        # exposed to this VM's phases, which move both by 20 % and more within minutes
+        "overhead_paired": statistics.median(c / d for c, d in zip(cosim, direct)),
         "cosim_runs_s": cosim, "direct_runs_s": direct, "max_error_after_tf": max(errors),
     }
 
@@ -67,15 +71,16 @@ def measure(mode: str, repeat: int, stop_time: float, experience_dir, work: Path
 def report(results: dict, repeat: int, stop_time: float) -> None:
     """The human table."""
     print(f"paper scenario, 4 AUHs, {stop_time:g} s at 0.01 s, median of {repeat} runs (stepping loop only)")
-    print(f"{'mode':12s} {'co-simulation':>14s} {'direct':>10s} {'FMI overhead':>13s} {'max |e| after t_f':>18s}")
+    print(f"{'mode':12s} {'co-simulation':>14s} {'direct':>10s} {'FMI overhead':>13s} {'paired':>7s} "
+          f"{'max |e| after t_f':>18s}")
     for mode, r in results.items():
         print(f"{mode:12s} {r['cosim_s']:12.2f} s {r['direct_s']:8.2f} s {r['overhead']:12.2f}x "
-              f"{r['max_error_after_tf']:17.2e}")
+              f"{r['overhead_paired']:6.2f}x {r['max_error_after_tf']:17.2e}")
     a, e, p = results["adaptive"], results["experience"], results["as_shipped"]
     print(f"experience / adaptive: co-simulation {e['cosim_s'] / a['cosim_s']:.3f}, direct "
           f"{e['direct_s'] / a['direct_s']:.3f} (paper: 83.67 / 97.62 = 0.857)")
     print(f"targets (issue 12): as shipped <= 10 s ({p['cosim_s']:.1f} s), adaptive <= 12 s ({a['cosim_s']:.1f} s), "
-          f"FMI overhead <= 1.5x adaptive ({a['overhead']:.2f}x)")
+          f"FMI overhead <= 1.5x adaptive ({a['overhead']:.2f}x; paired {a['overhead_paired']:.2f}x)")
 
 
 def arguments(doc: str, argv=None) -> argparse.Namespace:

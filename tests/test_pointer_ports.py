@@ -110,30 +110,32 @@ class _CountingLibrary:
 def test_what_a_master_reads_every_step_costs_no_fmi_call_after_the_first_reads(fmus):
     """The exchange's gate (``broadcasts``), ``mode`` and ``W_hat`` through their fixed pointers (D62):
     each pointer is read once, at the first read after Initialization Mode, and its value checked
-    against fmi2GetInteger / fmi2GetReal at the first two reads; from then on no fmi2GetInteger
-    at all, and the values are those of separate FMI calls."""
+    against fmi2GetInteger / fmi2GetReal at the first two reads; then no fmi2GetInteger at all
+    until the recheck after RECHECK versions of the instance, and the values are those of
+    separate FMI calls."""
     slave = controller(fmus, "fixed_reads")
     try:
         library = slave.fmu.dll = _CountingLibrary(slave.fmu.dll)
         broadcasts, binary = slave.integer_reader("broadcasts"), BinaryBlock(slave, "W_hat", 6 * Q, names=W_HAT)
-        assert binary.fixed and not binary.watched
+        assert binary.fixed and not binary.watched and binary in slave.fixed_blocks
         assert slave.integer_reader("broadcasts") is broadcasts  # shared by every reader of it
         mode = slave.integer_reader("mode")
-        calls = []
-        for k in range(BinaryBlock.RECHECK + 2):
+        calls, first = [], None
+        for k in range(BinaryBlock.RECHECK):  # two versions a step (W_sum set, doStep)
             slave.block(W_SUM).set(k * H, neighbour_sum(k))
             slave.do_step(k * H, H)
             t = (k + 1) * H
             seen = (broadcasts(t), binary.get(t).copy(), mode(t), broadcasts(t))
-            calls.append(library.get_integer_calls)
-            if k < 3 or k >= BinaryBlock.RECHECK - 2:
+            first = slave.version if first is None else first
+            calls.append((slave.version - first, library.get_integer_calls))
+            if k < 3 or k % 100 == 0:
                 assert seen[0] == seen[3] == slave.get("broadcasts", t) == k + 2  # one at t0, one a step
                 assert seen[2] == slave.get("mode", t) == 1
                 assert_array_equal(seen[1], slave.block(W_HAT).get(t))
         # the three pointers once (the checks' fmi2GetInteger goes through fmpy's own getInteger), then
-        # nothing until the recheck of every RECHECK-th version reads the three once more
-        recheck = BinaryBlock.RECHECK - 1
-        assert calls[:recheck] == [3] * recheck and calls[recheck:] == [6, 6, 6], calls[:3] + calls[recheck:]
+        # nothing until each recheck reads the three once more
+        assert all(n == 3 * (1 + versions // BinaryBlock.RECHECK) for versions, n in calls), calls[::100]
+        assert calls[-1] == (2 * BinaryBlock.RECHECK - 2, 6)  # one recheck in these 1,998 versions
     finally:
         slave.close()
 
@@ -166,7 +168,8 @@ def test_the_integer_mirrors_follow_a_restored_fmu_state(fmus, serialized):
 
 
 @pytest.mark.fmu
-def test_a_fixed_pointer_that_moves_is_an_error(fmus):
+@pytest.mark.parametrize("found_by", ["a read after RECHECK versions", "the end of a run"])
+def test_a_fixed_pointer_that_moves_is_an_error(fmus, found_by):
     """An FMU that changes a fixed pointer after Initialization Mode breaks FMI 2.0's rule for
     calculated parameters; the master's recheck reports it instead of reading stale memory."""
     slave = controller(fmus, "moving")
@@ -175,12 +178,42 @@ def test_a_fixed_pointer_that_moves_is_an_error(fmus):
         binary.get(0.0)
         slave.do_step(0.0, H)
         binary.get(H)
-        binary._versions = BinaryBlock.RECHECK - 1  # the next new version is a recheck
-        binary._key = (binary._key[0] + 8, binary._key[1], binary._key[2])  # as if the FMU had moved it
+        lo, hi, size = binary._key
+        binary._key = (lo + 8, hi, size)  # as if the FMU had published another address before
         slave.do_step(H, H)
-        with pytest.raises(SimulationError, match=r"moving\.tau: the FMU moved its buffer to 0x[0-9a-f]+ although "
-                                                  r"tau\.base\.lo/\.base\.hi/\.size are fixed"):
-            binary.get(2 * H)
+        message = (r"moving\.tau: the FMU moved its buffer from 0x[0-9a-f]+ \(48 bytes\) to 0x[0-9a-f]+ \(48 bytes\) "
+                   r"although tau\.base\.lo/\.base\.hi/\.size are fixed calculated parameters: the FMU must update "
+                   r"that array in place, or declare the three as discrete outputs")
+        if found_by == "the end of a run":
+            binary.get(2 * H)  # within RECHECK versions: the buffer only
+            with pytest.raises(SimulationError, match=message):
+                slave.recheck_pointers(2 * H)
+        else:
+            slave.version += BinaryBlock.RECHECK
+            with pytest.raises(SimulationError, match=message):
+                binary.get(2 * H)
+    finally:
+        slave.close()
+
+
+@pytest.mark.fmu
+def test_a_new_instance_reads_its_fixed_pointers_again(fmus):
+    """After fmi2FreeInstance and a new fmi2Instantiate the addresses are new: the blocks forget theirs."""
+    slave = controller(fmus, "again")
+    try:
+        block = BinaryBlock(slave, "tau", 6, names=[f"tau[{i}]" for i in range(1, 7)])
+        counter = slave.integer_reader("broadcasts")
+        block.get(0.0), counter(0.0)
+        slave.do_step(0.0, H)
+        assert counter(H) == 2
+        slave.close()
+        slave.instantiate()
+        slave.setup(0.0)
+        slave.enter_initialization(0.0)
+        slave.exit_initialization(0.0)
+        assert not block._settled and block._key is None
+        assert counter(0.0) == slave.get("broadcasts", 0.0) == 1
+        assert_array_equal(block.get(0.0), slave.block([f"tau[{i}]" for i in range(1, 7)]).get(0.0))
     finally:
         slave.close()
 

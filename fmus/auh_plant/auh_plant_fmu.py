@@ -77,7 +77,8 @@ class AuhPlant(PortSlave):
                                 DOF_NAMES, refresh=self._refresh)
         # OSMP-style pointer input (auh_formation.pointer_ports): a master in this process hands over
         # its buffer of tau once, copied into the tau ports at each doStep (no fmi2SetReal per step)
-        self.tau_pointer = PointerInput(self, "tau", 6, "tau from the master's float64 buffer (order of the tau[i] ports)")
+        self.tau_pointer = PointerInput(self, "tau", 6, "tau from the master's float64 buffer (order of the tau[i] ports)",
+                                        ports=(self.tau,))
         # the pose as a fixed pointer (D62): the port array itself, updated in place at every doStep
         PointerOutput(self, "eta", self.eta, "eta as one float64 buffer (order of the eta[i] ports)",
                       refresh=self._refresh_state, fixed=True)
@@ -97,7 +98,7 @@ class AuhPlant(PortSlave):
 
     def do_step(self, current_time, step_size):
         try:
-            self.tau_pointer.read_into(self.tau)
+            self.tau_pointer.read()
         except ValueError as err:  # a wrong buffer size
             self.log(f"{self.instance_name}: {err}; the step was not taken", Fmi2Status.error)
             return False

@@ -129,8 +129,9 @@ class FormationController(PortSlave):
                                           "W_sum from the master's float64 buffer (order of the W_sum[j,k] ports)")
         # the per-step signals have the same path (issue 12: no fmi2SetReal / fmi2GetReal per step)
         self.reference_pointer = PointerInput(self, "reference", 12,
-                                              "eta_d then eta_d_dot from the master's float64 buffer")
-        self.eta_pointer = PointerInput(self, "eta", 6, "eta from the master's float64 buffer")
+                                              "eta_d then eta_d_dot from the master's float64 buffer",
+                                              ports=(self.eta_d, self.eta_d_dot))
+        self.eta_pointer = PointerInput(self, "eta", 6, "eta from the master's float64 buffer", ports=(self.eta,))
         PointerOutput(self, "tau", self.tau, "tau as one float64 buffer (order of the tau[i] ports)", fixed=True)
         # the Integers a master reads every step, each mirrored as one float64 behind a fixed pointer (D62)
         self._counts = np.zeros(len(COUNTS))
@@ -159,8 +160,8 @@ class FormationController(PortSlave):
         core = self.core
         was_adapting, was_violated = core.mode, self.funnel_violation
         try:
-            self.reference_pointer.read_into(self.eta_d, self.eta_d_dot)
-            self.eta_pointer.read_into(self.eta)
+            self.reference_pointer.read()
+            self.eta_pointer.read()
             shared = self.W_sum_pointer.view()  # the master's buffer, or None: the Real ports
             W_sum = self.W_sum if shared is None else shared.reshape(self.W_sum.shape)
             tau = core.step(current_time, step_size, self.eta, self.eta_d, self.eta_d_dot, W_sum, self.degree)

@@ -146,6 +146,7 @@ class ExecutionBase:
                     progress(done, t_next)
             self._settle()
             wall = wallclock.perf_counter() - wall0
+            self._recheck(algorithm.time(steps))
             self._end_run(True)
             return Outcome(True, steps, algorithm.time(steps), wall)
         except (SimulationError, KeyboardInterrupt) as err:
@@ -170,6 +171,9 @@ class ExecutionBase:
 
     def _settle(self) -> None:
         """Run any deferred observation (before the run ends at a completed step)."""
+
+    def _recheck(self, t: float) -> None:
+        """After the last step of a completed run: every fixed binary output checked once more (D62)."""
 
     def _settle_quietly(self) -> None:
         """:meth:`_settle` before a failure is reported (an observer's own failure is not the one)."""
@@ -260,6 +264,10 @@ class Execution(ExecutionBase):
         output standing for these variables, read through it instead (a view of the FMU's buffer:
         copy what you keep)."""
         return block_of(self.slaves[simulator], variables, binary, every=every)
+
+    def _recheck(self, t: float) -> None:
+        for slave in self.slaves.values():
+            slave.recheck_pointers(t)
 
     def value(self, simulator: str, variable: str):
         """One variable of any type (a plain FMI get, for occasional reads)."""

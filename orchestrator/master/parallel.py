@@ -183,7 +183,8 @@ class SharedInteger(SharedBlock):
 
 class _IntegerSource:
     """An Integer output of an own simulator as a one-value source of a :class:`_Publisher`, read
-    through the slave's shared reader (one ``fmi2GetInteger`` a step for the revision gate too)."""
+    through the slave's shared reader (its fixed binary form where the FMU has one, D62, else one
+    ``fmi2GetInteger`` a step shared with the revision gate)."""
 
     def __init__(self, read):
         self.read = read
@@ -346,6 +347,11 @@ class _Partition:
         for publisher in self.publishers:
             publisher(k, t, flush)
 
+    def recheck_pointers(self, t: float) -> None:
+        """:meth:`~orchestrator.master.slave.Slave.recheck_pointers` of every simulator of this process."""
+        for slave in self.slaves.values():
+            slave.recheck_pointers(t)
+
     def close(self) -> None:
         for slave in self.slaves.values():
             slave.close()
@@ -407,6 +413,10 @@ def _serve(plan: _Plan, conn, state: dict, logs: list) -> None:
         partition.attach(data, entries, plan.index, clock)
         partition.publish(0, plan.start)
 
+    def flush(t):  # the end of a run: every block published, every fixed pointer checked once more
+        partition.publish(clock.k, t, True)
+        partition.recheck_pointers(t)
+
     while True:
         _spin((conn,), plan.spin)
         message = conn.recv_bytes()
@@ -425,8 +435,7 @@ def _serve(plan: _Plan, conn, state: dict, logs: list) -> None:
             return
         else:
             command, *args = pickle.loads(message)
-            call = {"attach": lambda: attach(*args),
-                    "flush": lambda: partition.publish(clock.k, plan.start + clock.k * plan.h, True)}.get(
+            call = {"attach": lambda: attach(*args), "flush": lambda: flush(plan.start + clock.k * plan.h)}.get(
                 command, lambda: _COMMANDS[command](partition, *args))
             _answer(conn, command, plan, logs, call)
 
@@ -670,6 +679,9 @@ class ParallelExecution(ExecutionBase):
             k, t = self._deferred
             self._deferred = None
             super()._observe(k, t)
+
+    def _recheck(self, t: float) -> None:
+        self.local.recheck_pointers(t)  # the workers' own at their flush (_end_run)
 
     def _prefetch_inputs(self, k: int, t: float) -> None:
         """The function inputs of step ``k`` at ``t`` (s) from this process's own simulators, read now,

@@ -208,6 +208,7 @@ class Slave:
         self._int_index: dict[str, int] = {}  # the watched Integers, read together (watch_integers)
         self._int_vr = self._int_values = None
         self._int_seen = -1  # the version at the last read
+        self.fixed_blocks: list[BinaryBlock] = []  # its fixed binary outputs (D62)
         dll = self.fmu.dll
         self.get_real, self.set_real, self.do_step_raw = dll.fmi2GetReal, dll.fmi2SetReal, dll.fmi2DoStep
 
@@ -219,6 +220,14 @@ class Slave:
             raise SimulationError(f"{self.name}: fmi2Instantiate failed{self._recent()}", self.name, math.nan) from None
         self.component = self.fmu.component
         self.instantiated = True
+        for block in self.fixed_blocks:  # a new instance: new addresses
+            block.forget()
+
+    def recheck_pointers(self, t: float) -> None:
+        """Read every fixed binary output's pointer again and compare its values with the FMI getters
+        (:meth:`BinaryBlock.recheck`): at the end of a run, so that no run ends on unchecked memory."""
+        for block in self.fixed_blocks:
+            block.recheck(t)
 
     def setup(self, start_time: float) -> None:
         self._call("fmi2SetupExperiment", lambda: self.fmu.setupExperiment(startTime=start_time), start_time)
@@ -305,8 +314,8 @@ class Slave:
     def watch_integers(self, names) -> list[int]:
         """Add Integer variables to the instance's shared Integer read; their indices in :meth:`integers`.
 
-        A master reads a controller's revision counter and its pointer variables every step:
-        one ``fmi2GetInteger`` of all of them costs what one of each would (pythonfmu's cost
+        A master may read an FMU's revision counter and its (not fixed) pointer variables every
+        step: one ``fmi2GetInteger`` of all of them costs what one of each would (pythonfmu's cost
         is per call), so every Integer a reader or a :class:`BinaryBlock` watches is read together.
         """
         new = [n for n in dict.fromkeys(names) if n not in self._int_index]
@@ -373,8 +382,8 @@ class BinaryBlock:
     address, lower and upper 32 bits) and ``<name>.size`` (bytes), see
     :mod:`auh_formation.pointer_ports`; they are valid only within one process.
 
-    * For **outputs**, :meth:`get` returns a numpy view of the FMU's buffer (no copy, no
-      per-value call), re-reading the three Integers whenever the instance may have
+    * For **outputs** (OSMP's, not fixed), :meth:`get` returns a numpy view of the FMU's buffer (no
+      copy, no per-value call), re-reading the three Integers whenever the instance may have
       changed (the address is valid until the next doStep or free). With ``watch`` (a block
       read at every step) they are read with the instance's other watched Integers; without, by
       the block itself when it is read, so that an FMU that fills the buffer when its address is
@@ -386,8 +395,10 @@ class BinaryBlock:
       :func:`~auh_formation.pointer_ports.is_fixed`: FMI 2.0 forbids them to change after
       Initialization Mode) is read like an unwatched one until the instance has left
       Initialization Mode, then once more, and from then on only its buffer: no FMI call at all.
-      Every :attr:`RECHECK` th new version the three are read again and the values compared with
-      ``fmi2GetReal`` (an FMU that moved its buffer all the same is an error, not wrong numbers).
+      At the first read after every :attr:`RECHECK` versions of the instance, and by
+      :meth:`Slave.recheck_pointers` (at the end of a run), the three are read again and the values
+      compared with ``fmi2GetReal``: an FMU that moved its buffer all the same is an error within
+      that many steps, not a run of wrong numbers.
     * For **inputs**, :attr:`values` is the master's buffer of ``count`` float64 (its own,
       or ``values``, e.g. a row of the master's neighbour-sum matrix, which must stay alive
       while attached); :meth:`attach` hands its address to the FMU once (one
@@ -400,7 +411,7 @@ class BinaryBlock:
     """
 
     CHECKED_READS = 2  #: reads at new versions compared with fmi2GetReal (see the class docstring)
-    RECHECK = 1000  #: a fixed output's pointer and values are checked again every this many versions
+    RECHECK = 1000  #: a fixed output's pointer and values are checked again after this many instance versions
 
     def __init__(self, slave: Slave, name: str, count: int, values: np.ndarray | None = None, names=None,
                  watch: bool = True, kind: str = "Real"):
@@ -411,8 +422,10 @@ class BinaryBlock:
         refs = [slave.reference(n, "Integer") for n in pointer]
         fixed = [is_fixed(slave.variables[n]) for n in pointer]
         if len(set(fixed)) != 1:
-            raise SimulationError(f"{slave.name}.{name}: base.lo, base.hi and size must all be fixed calculated "
-                                  "parameters or none", slave.name, math.nan)
+            raise SimulationError(f"{slave.name}.{name}: {', '.join(n for n, f in zip(pointer, fixed) if f)} "
+                                  f"fixed but {', '.join(n for n, f in zip(pointer, fixed) if not f)} not: the three "
+                                  "must all be calculated parameters of variability fixed, or none", slave.name,
+                                  math.nan)
         self.fixed = fixed[0]
         self.causality = slave.variables[pointer[0]].causality
         self.output = self.fixed or self.causality == "output"
@@ -424,7 +437,9 @@ class BinaryBlock:
             self._indices = (0, 1, 2)
             self.vr, self.ints = (fmi2ValueReference * 3)(*refs), (fmi2Integer * 3)()
         self._settled = False  # the pointer was read after Initialization Mode (what a fixed output needs)
-        self._versions = 0  # new versions seen (when a fixed output is checked again)
+        self._checked_at = 0  # the instance's version at the last read of a fixed pointer
+        if self.fixed:
+            slave.fixed_blocks.append(self)  # forgotten at a new instantiation, rechecked at the end of a run
         if not self.output:  # the master's buffer: its own, or one it passes (e.g. a row of A @ W)
             self.values = np.zeros(count) if values is None else values
             if not (self.values.dtype == np.float64 and self.values.flags.c_contiguous and self.values.size == count):
@@ -436,20 +451,16 @@ class BinaryBlock:
         """The FMU's buffer as a read-only float64 view of ``count`` values (outputs)."""
         slave = self.slave
         if self.version != slave.version:
-            self._versions += 1
             settled = self.fixed and self._settled
-            if settled and self._versions % self.RECHECK:
+            if settled and slave.version - self._checked_at < self.RECHECK:
                 key = self._key  # a fixed pointer, read after Initialization Mode: the buffer only
             else:
                 key = self._pointer(t)
-                if settled:  # a recheck of a fixed pointer: the same address, and the values (below)
-                    if key != self._key:
-                        raise SimulationError(f"{slave.name}.{self.name}: the FMU moved its buffer to "
-                                              f"{join_address(key[0], key[1]):#x} although {self.name}.base.lo/"
-                                              ".base.hi/.size are fixed", slave.name, t)
+                if settled:  # a recheck: the same address, and the values (below)
+                    self._same_address(key, t)
                     if self.reals is not None:
                         self._checks_left = max(self._checks_left, 1)
-                self._settled = slave.initialized
+                self._settled, self._checked_at = slave.initialized, slave.version
             if key != self._key:
                 address, size = join_address(key[0], key[1]), key[2]
                 if address == 0 or size != 8 * self.count:
@@ -466,6 +477,28 @@ class BinaryBlock:
             check_finite(slave.name, self.names, self.values, t)  # as RealBlock.get
             self.version = slave.version
         return self.values
+
+    def recheck(self, t: float) -> None:
+        """A fixed output read after Initialization Mode: its pointer read again, and its values compared
+        with ``fmi2GetReal`` (``fmi2GetInteger``), now."""
+        if self.fixed and self._settled:
+            self._same_address(self._pointer(t), t)
+            if self.reals is not None:
+                self._check(t)
+
+    def forget(self) -> None:
+        """The instance was instantiated anew: read the pointer again, as the first time."""
+        self.version, self._key, self._settled = -1, None, False
+        self._checks_left = self.CHECKED_READS if self.reals is not None else 0
+
+    def _same_address(self, key: tuple[int, int, int], t: float) -> None:
+        if key != self._key:
+            slave = self.slave
+            raise SimulationError(
+                f"{slave.name}.{self.name}: the FMU moved its buffer from {join_address(self._key[0], self._key[1]):#x} "
+                f"({self._key[2]} bytes) to {join_address(key[0], key[1]):#x} ({key[2]} bytes) although "
+                f"{self.name}.base.lo/.base.hi/.size are fixed calculated parameters: the FMU must update that array "
+                "in place, or declare the three as discrete outputs", slave.name, t)
 
     def _pointer(self, t: float) -> tuple[int, int, int]:
         """``(base.lo, base.hi, size)`` as the FMU gives them now."""

@@ -281,8 +281,10 @@ def complete_model_description(xml: bytes) -> bytes:
         root.insert(position, definitions)
     structure = root.find("ModelStructure")
     if structure.find("InitialUnknowns") is None:
-        # FMI 2.0 (sec. 2.2.8): the outputs and the calculated parameters, in ascending index order
-        indices = [i for i, v in enumerate(variables, 1) if v.get("causality") in ("output", "calculatedParameter")]
+        # FMI 2.0 (sec. 2.2.8): the outputs (but those with initial="exact") and the calculated parameters,
+        # in ascending index order
+        indices = [i for i, v in enumerate(variables, 1) if v.get("causality") == "calculatedParameter"
+                   or (v.get("causality") == "output" and v.get("initial") != "exact")]
         if indices:
             initial = ET.SubElement(structure, "InitialUnknowns")
             for index in indices:

@@ -47,7 +47,7 @@ INTRO = {
         "Experience files are JSON with a header recording the network's shape "
         "(`auh_formation/learning.py`); a file of another network is refused at initialization. The number of nodes "
         "`q` is fixed when the FMU is built (`auh-formation build --nodes Q`). A master in the same process may skip "
-        "the 2 x 6q Real weight ports: following ASAM OSMP's binary variable, the Integer outputs `W_hat.base.lo`, "
+        "the 2 x 6q Real weight ports: following ASAM OSMP's binary variable, the Integers `W_hat.base.lo`, "
         "`W_hat.base.hi`, `W_hat.size` give the address (lower and upper 32 bits, signed) and byte size of a float64 "
         "buffer with the weights in the order of the `W_hat[j,k]` ports; they are calculated parameters of "
         "variability fixed, since the buffer is the ports' own array, updated in place at every doStep, at the same "

@@ -483,3 +483,20 @@ def test_a_wrong_order_that_looks_right_at_t0_is_found_at_the_next_read(fmus):
             block.get(H)
     finally:
         slave.close()
+
+
+@pytest.mark.fmu
+def test_an_outputs_binary_block_is_shared_by_its_readers_and_an_inputs_is_not(fmus):
+    """As RealBlocks: the connections, monitors and recorder that read one binary output share one
+    block (one check and one view a version); a binary input's block is the master's own buffer."""
+    slave = controller(fmus, "shared")
+    try:
+        tau, eta = [f"tau[{i}]" for i in range(1, 7)], [f"eta[{i}]" for i in range(1, 7)]
+        assert slave.binary("tau", tau) is slave.binary("tau", tau, watch=False)  # fixed: never watched anyway
+        record = RECORD["controller"]  # an OSMP output: read by the per-step Integer read, or by itself
+        assert slave.binary("record", record) is slave.binary("record", record)
+        assert slave.binary("record", record) is not slave.binary("record", record, watch=False)
+        assert slave.binary("eta", eta) is not slave.binary("eta", eta)
+        assert slave.binary("eta", eta).values is not None  # an input: its own buffer
+    finally:
+        slave.close()

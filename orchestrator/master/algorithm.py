@@ -119,6 +119,8 @@ def binary_block(slave: Slave, prefix: str, variables, values: np.ndarray | None
     if not has_pointer(slave.variables, prefix):
         raise StructureError(f"{slave.name}: no binary variable {prefix}.base.lo/.base.hi/.size for "
                              f"{variables[0]}..{variables[-1]}")
+    if values is None:  # an output's block is shared by its readers, as a RealBlock is (an input's is its own)
+        return slave.binary(prefix, list(variables), watch)
     return BinaryBlock(slave, prefix, len(variables), values, variables, watch)
 
 

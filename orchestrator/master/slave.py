@@ -204,6 +204,7 @@ class Slave:
         self.component = None
         self.version = 0  # bumped whenever the outputs may have changed
         self._blocks: dict[tuple[str, ...], RealBlock] = {}
+        self._binaries: dict[tuple, BinaryBlock] = {}  # shared output blocks (binary)
         self._integers: dict[str, object] = {}  # integer_reader's readers
         self._int_index: dict[str, int] = {}  # the watched Integers, read together (watch_integers)
         self._int_vr = self._int_values = None
@@ -281,6 +282,18 @@ class Slave:
         if key not in self._blocks:
             self._blocks[key] = RealBlock(self, list(names))
         return self._blocks[key]
+
+    def binary(self, prefix: str, names: list[str], watch: bool = True) -> "BinaryBlock":
+        """The :class:`BinaryBlock` of the binary variable ``prefix`` standing for the variables ``names``:
+        an output's is shared by every reader that asks alike (one check and one view a version, as
+        :meth:`block`), an input's is new (its buffer is the master's, one per connection)."""
+        variable = self.variables.get(f"{prefix}.base.lo")
+        if variable is None or not (variable.causality == "output" or is_fixed(variable)):
+            return BinaryBlock(self, prefix, len(names), None, names, watch)
+        key = (prefix, tuple(names), watch and not is_fixed(variable))  # a fixed output is never watched
+        if key not in self._binaries:
+            self._binaries[key] = BinaryBlock(self, prefix, len(names), None, names, watch)
+        return self._binaries[key]
 
     def set_parameters(self, values: dict, t: float) -> None:
         """Set start values of any type (before or in initialization mode)."""

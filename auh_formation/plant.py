@@ -98,13 +98,14 @@ class PlantModel:
         """``compile(*constants, k_u, theta_limit)``, looked up by the key of what it is built from, and
         remembered for this very ``_constants`` tuple (a step asks for it: one dictionary lookup)."""
         k_u, limit, constants = self.uncertainty_gain, self.theta_limit, self._constants
-        entry = _BOUND.get((id(constants), compile))
+        bound = (id(constants), compile)
+        entry = _BOUND.get(bound)
         if entry is None or entry[0] is not constants or entry[1] != k_u or entry[2] != limit:
-            if len(_BOUND) >= CACHE_SIZE and (id(constants), compile) not in _BOUND:
+            if len(_BOUND) >= CACHE_SIZE and bound not in _BOUND:
                 _BOUND.pop(next(iter(_BOUND)))
             kernel = kernels.get((compile.__name__, key_of(constants), k_u, limit),
                                  lambda: compile(*constants, k_u, limit))
-            entry = _BOUND[(id(constants), compile)] = (constants, k_u, limit, kernel)  # holds the tuple: no id reuse
+            entry = _BOUND[bound] = (constants, k_u, limit, kernel)  # holds the tuple: its id is not reused
         return entry[3]
 
     def _loads(self, t: float, tau) -> tuple[float, ...]:

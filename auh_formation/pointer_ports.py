@@ -91,6 +91,21 @@ def is_fixed(variable) -> bool:
     return variable.causality == "calculatedParameter" and variable.variability == "fixed"
 
 
+def pointer_kind(variables: dict, prefix: str) -> str | None:
+    """How the binary variable ``prefix`` is declared among ``variables`` (fmpy ScalarVariables by
+    name): ``"fixed"`` (:func:`is_fixed`), ``"output"`` or ``"input"``; None if one of its three
+    Integers is missing. Raises :class:`ValueError` naming the Integers of a triple only partly fixed."""
+    triple = pointer_triple(prefix)
+    if not has_pointer(variables, prefix):
+        return None
+    fixed = [is_fixed(variables[name]) for name in triple]
+    if any(fixed) and not all(fixed):
+        raise ValueError(f"{', '.join(n for n, f in zip(triple, fixed) if f)} fixed but "
+                         f"{', '.join(n for n, f in zip(triple, fixed) if not f)} not: the three must all be "
+                         "calculated parameters of variability fixed, or none")
+    return "fixed" if fixed[0] else "output" if variables[triple[0]].causality == "output" else "input"
+
+
 class PointerOutput:
     """Publish the address of ``array`` (contiguous float64) as ``<name>.base.lo/.base.hi/.size``.
 
@@ -112,15 +127,14 @@ class PointerOutput:
                 refresh()
             return lo
 
-        kind = (Fmi2Causality.calculatedParameter, Fmi2Variability.fixed) if fixed else \
+        causality, variability = (Fmi2Causality.calculatedParameter, Fmi2Variability.fixed) if fixed else \
             (Fmi2Causality.output, Fmi2Variability.discrete)
         lifetime = "fixed from instantiation to fmi2FreeInstance" if fixed else "valid until the next fmi2DoStep"
-        _integer(slave, f"{name}.base.lo", kind[0], f"{description}: lower 32 bits of the address (OSMP-style binary "
-                 f"variable, {lifetime})", read_lo, variability=kind[1])
-        _integer(slave, f"{name}.base.hi", kind[0], f"{description}: upper 32 bits of the address", lambda: hi,
-                 variability=kind[1])
-        _integer(slave, f"{name}.size", kind[0], f"{description}: size in bytes (8 per value)", lambda: array.nbytes,
-                 variability=kind[1])
+        lo_text = f"lower 32 bits of the address (OSMP-style binary variable, {lifetime})"
+        for suffix, text, getter in (("base.lo", lo_text, read_lo),
+                                     ("base.hi", "upper 32 bits of the address", lambda: hi),
+                                     ("size", "size in bytes (8 per value)", lambda: array.nbytes)):
+            _integer(slave, f"{name}.{suffix}", causality, f"{description}: {text}", getter, variability=variability)
 
 
 class GatheredOutput(PointerOutput):

@@ -175,12 +175,12 @@ class Formation:
         ``t_f`` and ``t_b`` (infinite if the FMU has none)."""
         t_f = np.nan_to_num(self.controller_values(execution, "t_f"), nan=math.inf)
         t_b = np.nan_to_num(self.controller_values(execution, "t_b"), nan=math.inf)
-        # through the connections' fixed pointers where the FMUs have them (no FMI call a step), else the
-        # blocks the controllers' connections read too, so one fmi2GetReal serves both
-        eta = pointer_prefix(self.descriptions["plant"], SIGNAL_BINARY["plant"][1])
-        reference = pointer_prefix(self.descriptions["leader"], SIGNAL_BINARY["leader"][0])
-        plants = [execution.block(a.plant, vector("eta"), 1, eta) for a in self.agents]
-        leader = execution.block("leader", vector("eta_d") + vector("eta_d_dot"), 1, reference)
+        # the blocks the controllers' connections read (their fixed pointers where the FMUs have them: no
+        # FMI call a step), so the monitor costs no read of its own
+        pointers = signal_pointers(self.descriptions)
+        plants = [execution.block(a.plant, vector("eta"), 1, pointers.get(("plant", "eta"))) for a in self.agents]
+        leader = execution.block("leader", vector("eta_d") + vector("eta_d_dot"), 1,
+                                 pointers.get(("leader", "reference")))
         return TrackingMonitor(np.array([a.offset for a in self.agents]), t_f, t_b, plants, leader)
 
     def communication_monitor(self, execution) -> CommunicationMonitor | None:
@@ -265,9 +265,10 @@ def formation(scenario: Scenario, fmus: dict[str, Path], descriptions: dict, run
                                                                    "leader.parameters"))
     simulators, agents, connections = [], [], []
     roles = {"leader": "leader"}
-    reference, eta_in, tau_out = (pointer_prefix(descriptions["controller"], p) for p in SIGNAL_BINARY["controller"])
-    tau_in, eta_out = (pointer_prefix(descriptions["plant"], p) for p in SIGNAL_BINARY["plant"])
-    (reference_out,) = (pointer_prefix(descriptions["leader"], p) for p in SIGNAL_BINARY["leader"])
+    pointers = signal_pointers(descriptions)
+    reference, eta_in, tau_out = (pointers.get(("controller", p)) for p in ("reference", "eta", "tau"))
+    tau_in, eta_out = pointers.get(("plant", "tau")), pointers.get(("plant", "eta"))
+    reference_out = pointers.get(("leader", "reference"))
     for i, agent in enumerate(scenario.agents):
         plant, ctrl = f"{agent.name}_plant", f"{agent.name}_controller"
         plant_values = {**scenario.plant_parameters, **agent.plant_parameters, "eta0": agent.eta0.tolist(),
@@ -311,6 +312,14 @@ def exchange_function(scenario: Scenario, dimension: int):
         return AdjacencySum(EXCHANGE, A, dimension, period)
     return NetworkExchange(EXCHANGE, scenario.network, A, dimension, scenario.exchange_period, scenario.start_time,
                            period)
+
+
+def signal_pointers(descriptions: dict) -> dict[tuple[str, str], str | None]:
+    """``{(role, prefix): prefix or None}`` for every binary variable of :data:`SIGNAL_BINARY`: the
+    prefix where the role's FMU has it (:func:`pointer_prefix`). Read with ``.get``: a binary
+    variable :data:`SIGNAL_BINARY` does not name is not used (None)."""
+    return {(role, prefix): pointer_prefix(descriptions[role], prefix)
+            for role, prefixes in SIGNAL_BINARY.items() for prefix in prefixes}
 
 
 def pointer_prefix(md, prefix: str) -> str | None:

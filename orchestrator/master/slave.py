@@ -25,8 +25,7 @@ from fmpy.fmi2 import (
     fmi2ValueReference,
 )
 
-from auh_formation.pointer_ports import (float64_view, has_pointer, is_fixed, join_address, pointer_triple,
-                                         split_address)
+from auh_formation.pointer_ports import float64_view, join_address, pointer_kind, pointer_triple, split_address
 
 STATUS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
 _UNPACKED: dict[str, str] = {}
@@ -287,13 +286,20 @@ class Slave:
         """The :class:`BinaryBlock` of the binary variable ``prefix`` standing for the variables ``names``:
         an output's is shared by every reader that asks alike (one check and one view a version, as
         :meth:`block`), an input's is new (its buffer is the master's, one per connection)."""
-        variable = self.variables.get(f"{prefix}.base.lo")
-        if variable is None or not (variable.causality == "output" or is_fixed(variable)):
+        kind = self._pointer_kind(prefix)
+        if kind in (None, "input"):  # (None: BinaryBlock names what is missing)
             return BinaryBlock(self, prefix, len(names), None, names, watch)
-        key = (prefix, tuple(names), watch and not is_fixed(variable))  # a fixed output is never watched
+        key = (prefix, tuple(names), watch and kind != "fixed")  # a fixed output is never watched
         if key not in self._binaries:
             self._binaries[key] = BinaryBlock(self, prefix, len(names), None, names, watch)
         return self._binaries[key]
+
+    def _pointer_kind(self, prefix: str) -> str | None:
+        """:func:`~auh_formation.pointer_ports.pointer_kind` of this instance; a partly fixed triple is an error."""
+        try:
+            return pointer_kind(self.variables, prefix)
+        except ValueError as err:
+            raise SimulationError(f"{self.name}.{prefix}: {err}", self.name, math.nan) from None
 
     def set_parameters(self, values: dict, t: float) -> None:
         """Set start values of any type (before or in initialization mode)."""
@@ -316,7 +322,7 @@ class Slave:
         its value, D62) is read through that: no FMI call a step."""
         if name not in self._integers:
             self.reference(name, "Integer")  # a clear error for a missing or non-Integer variable
-            if has_pointer(self.variables, name) and is_fixed(self.variables[f"{name}.base.lo"]):
+            if self._pointer_kind(name) == "fixed":
                 mirror = BinaryBlock(self, name, 1, names=[name], kind="Integer")
                 self._integers[name] = lambda t: int(mirror.get(t)[0])
             else:
@@ -429,19 +435,12 @@ class BinaryBlock:
     def __init__(self, slave: Slave, name: str, count: int, values: np.ndarray | None = None, names=None,
                  watch: bool = True, kind: str = "Real"):
         self.slave, self.name, self.count, self.kind = slave, name, count, kind
-        self.reals = list(names) if names is not None else None  # the variables it stands for (of `kind`)
-        self.names = self.reals or [f"{name}[{i}]" for i in range(count)]  # for errors
+        self.stands_for = list(names) if names is not None else None  # the variables (of `kind`) it holds
+        self.names = self.stands_for or [f"{name}[{i}]" for i in range(count)]  # for errors
         pointer = pointer_triple(name)
         refs = [slave.reference(n, "Integer") for n in pointer]
-        fixed = [is_fixed(slave.variables[n]) for n in pointer]
-        if len(set(fixed)) != 1:
-            raise SimulationError(f"{slave.name}.{name}: {', '.join(n for n, f in zip(pointer, fixed) if f)} "
-                                  f"fixed but {', '.join(n for n, f in zip(pointer, fixed) if not f)} not: the three "
-                                  "must all be calculated parameters of variability fixed, or none", slave.name,
-                                  math.nan)
-        self.fixed = fixed[0]
-        self.causality = slave.variables[pointer[0]].causality
-        self.output = self.fixed or self.causality == "output"
+        declared = slave._pointer_kind(name)
+        self.fixed, self.output = declared == "fixed", declared != "input"
         self.values = None
         self.watched = watch and self.output and not self.fixed
         if self.watched:  # read with the instance's other watched Integers
@@ -449,7 +448,6 @@ class BinaryBlock:
         else:  # an output read by this block when it is read, or the master's buffer of an input
             self._indices = (0, 1, 2)
             self.vr, self.ints = (fmi2ValueReference * 3)(*refs), (fmi2Integer * 3)()
-        self._settled = False  # the pointer was read after Initialization Mode (what a fixed output needs)
         self._checked_at = 0  # the instance's version at the last read of a fixed pointer
         if self.fixed:
             slave.fixed_blocks.append(self)  # forgotten at a new instantiation, rechecked at the end of a run
@@ -457,8 +455,7 @@ class BinaryBlock:
             self.values = np.zeros(count) if values is None else values
             if not (self.values.dtype == np.float64 and self.values.flags.c_contiguous and self.values.size == count):
                 raise ValueError(f"{slave.name}.{name}: the buffer must be {count} contiguous float64")
-        self.version, self._key = -1, None
-        self._checks_left = self.CHECKED_READS if self.reals is not None else 0
+        self.forget()  # nothing read yet
 
     def get(self, t: float) -> np.ndarray:
         """The FMU's buffer as a read-only float64 view of ``count`` values (outputs)."""
@@ -471,7 +468,7 @@ class BinaryBlock:
                 key = self._pointer(t)
                 if settled:  # a recheck: the same address, and the values (below)
                     self._same_address(key, t)
-                    if self.reals is not None:
+                    if self.stands_for is not None:
                         self._checks_left = max(self._checks_left, 1)
                 self._settled, self._checked_at = slave.initialized, slave.version
             if key != self._key:
@@ -481,7 +478,7 @@ class BinaryBlock:
                                           f"{size} bytes, expected {8 * self.count} bytes", slave.name, t)
                 self.values = float64_view(address, size)
                 self.values.flags.writeable = False  # the FMU's memory: read only
-                if self.reals is not None:  # a new address is checked once more
+                if self.stands_for is not None:  # a new address is checked once more
                     self._checks_left = max(self._checks_left, 1)
             if self._checks_left:
                 self._check(t)  # before the key is kept: a read that failed the check is checked again
@@ -496,13 +493,14 @@ class BinaryBlock:
         with ``fmi2GetReal`` (``fmi2GetInteger``), now."""
         if self.fixed and self._settled:
             self._same_address(self._pointer(t), t)
-            if self.reals is not None:
+            if self.stands_for is not None:
                 self._check(t)
 
     def forget(self) -> None:
-        """The instance was instantiated anew: read the pointer again, as the first time."""
-        self.version, self._key, self._settled = -1, None, False
-        self._checks_left = self.CHECKED_READS if self.reals is not None else 0
+        """Nothing read yet (or the instance was instantiated anew): read the pointer as the first time."""
+        self.version, self._key = -1, None
+        self._settled = False  # the pointer was read after Initialization Mode (what a fixed output needs)
+        self._checks_left = self.CHECKED_READS if self.stands_for is not None else 0
 
     def _same_address(self, key: tuple[int, int, int], t: float) -> None:
         if key != self._key:
@@ -529,15 +527,15 @@ class BinaryBlock:
     def _check(self, t: float) -> None:
         """The view against fmi2GetReal (or fmi2GetInteger) of the variables the buffer stands for."""
         if self.kind == "Integer":
-            real = np.array([self.slave.get(n, t) for n in self.reals], dtype=float)
+            real = np.array([self.slave.get(n, t) for n in self.stands_for], dtype=float)
         else:
-            real = self.slave.block(self.reals).get(t)  # raises for a non-finite value
+            real = self.slave.block(self.stands_for).get(t)  # raises for a non-finite value
         differ = np.flatnonzero(real != self.values)
         if differ.size:
             i = int(differ[0])
             raise SimulationError(
-                f"{self.slave.name}.{self.name}: the FMU's buffer does not hold the values of {self.reals[0]}.."
-                f"{self.reals[-1]}: {self.reals[i]} is {real[i]!r} by fmi2Get{self.kind} and {self.values[i]!r} in the "
+                f"{self.slave.name}.{self.name}: the FMU's buffer does not hold the values of {self.stands_for[0]}.."
+                f"{self.stands_for[-1]}: {self.stands_for[i]} is {real[i]!r} by fmi2Get{self.kind} and {self.values[i]!r} in the "
                 f"buffer (its binary variable must hold exactly these {self.kind} variables, in this order)",
                 self.slave.name, t)
 

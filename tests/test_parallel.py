@@ -230,6 +230,84 @@ def test_a_failing_prefetched_input_fails_the_step_that_reads_it(monkeypatch):
     assert outcome.error == "auh3_controller.W_hat is not finite at t = 0.03 s"
 
 
+def test_spin_answers_the_readable_connections_or_nothing_after_its_time():
+    from multiprocessing import Pipe
+
+    from orchestrator.master.parallel import _spin, _spin_connections
+
+    for spin in (_spin, _spin_connections):
+        quiet, loud = Pipe(), Pipe()
+        assert spin([quiet[0], loud[0]], 0.001) == []
+        loud[1].send_bytes(b"s")
+        assert spin([quiet[0], loud[0]], 1.0) == [loud[0]]
+        assert loud[0].recv_bytes() == b"s"
+        quiet[1].close()  # a worker gone: readable, and its reader meets the end of the file
+        assert spin([quiet[0], loud[0]], 1.0) == [quiet[0]]
+        with pytest.raises(EOFError):
+            quiet[0].recv_bytes()
+    assert _spin([loud[0]], 0.0) == []  # no spin: the caller blocks at once
+
+
+class _Watcher:
+    """An observer of one of the master's own blocks, logging its reads and observations."""
+
+    def __init__(self, execution, simulator, every, log):
+        self.block, self.log, self.every = execution.block(simulator, ["eta[1]", "eta[2]"], every), log, every
+
+    def observe(self, k, t):
+        self.log.append(("observe", k))
+        if k % self.every == 0:
+            self.block.get(t)
+
+
+def test_the_master_reads_its_observers_blocks_while_the_workers_step(monkeypatch):
+    """The observers of t_k run in step k; the master's own blocks they read at t_k are read at the
+    end of step k - 1, while the worker publishes its own (balancing the output rows)."""
+    from orchestrator.master.slave import RealBlock
+
+    log, get, watched = [], RealBlock.get, {}
+
+    def logged(self, t):
+        if self is watched.get("block") and self.version != self.slave.version:
+            log.append(("read", round(t / 0.01), bool(execution.pending)))
+        return get(self, t)
+
+    monkeypatch.setattr(RealBlock, "get", logged)
+    with execution_of(prepare(ring(4, 2, stop_time=0.1))) as execution:
+        execution.initialize()
+        watcher = _Watcher(execution, "auh4_plant", 2, log)  # auh3 and auh4 are the master's
+        watched["block"] = watcher.block
+        execution.add_observer(watcher)
+        assert execution.run(8).completed
+    for k in (2, 4, 6, 8):
+        read, observed = log.index(("read", k, True)), log.index(("observe", k))
+        assert read < observed  # read while the worker stepped, before the observers of t_k
+    assert [e for e in log if e[0] == "read" and e[1] % 2] == []  # every 2 steps only
+
+
+def test_a_failing_read_ahead_is_left_for_the_observer_as_in_one_process(monkeypatch):
+    from orchestrator.master.slave import RealBlock, SimulationError
+
+    get, outcomes, watched = RealBlock.get, {}, {}
+
+    def failing(self, t):
+        if self is watched.get("block") and t >= 0.04 - 1e-12:
+            raise SimulationError(f"{self.slave.name}.eta[1] is not finite at t = {t:.6g} s", self.slave.name, t)
+        return get(self, t)
+
+    monkeypatch.setattr(RealBlock, "get", failing)
+    for workers in (1, 2):
+        with execution_of(prepare(ring(4, workers, stop_time=0.1))) as execution:
+            execution.initialize()
+            watcher = _Watcher(execution, "auh4_plant", 2, [])
+            watched["block"] = watcher.block
+            execution.add_observer(watcher)
+            outcomes[workers] = execution.run(8)
+    for outcome in outcomes.values():
+        assert not outcome.completed and outcome.steps == 4
+        assert outcome.error == "auh4_plant.eta[1] is not finite at t = 0.04 s"
+
+
 @pytest.mark.parametrize("stop_at", [7, 20])
 def test_stop_ends_cleanly_with_the_same_table_and_no_worker_left(tmp_path, stop_at):
     tables = {}

@@ -55,6 +55,7 @@ import math
 import multiprocessing
 import os
 import pickle
+import select
 import signal
 import time as wallclock
 from collections.abc import Callable
@@ -80,15 +81,34 @@ SHUTDOWN_TIMEOUT = 10.0  # s a worker gets to free its instances after the quit 
 SPIN_TIMEOUT = 0.002
 
 
-def _spin(conns, seconds: float) -> None:
-    """Poll ``conns`` without sleeping until one is readable or ``seconds`` have passed."""
+def _spin(conns, seconds: float) -> list:
+    """Poll ``conns`` without sleeping until one is readable or ``seconds`` have passed; the readable
+    ones (``[]`` after the time-out). A ``select.poll`` of the descriptors costs 0.5 us a round where
+    ``Connection.poll`` costs 4 and ``multiprocessing.connection.wait`` 10 (it builds a selector)."""
     if seconds <= 0:
-        return
+        return []
+    if not hasattr(select, "poll"):  # Windows: the connections' own poll
+        return _spin_connections(conns, seconds)
+    poller, by_descriptor = select.poll(), {}
+    for conn in conns:
+        by_descriptor[conn.fileno()] = conn
+        poller.register(conn.fileno(), select.POLLIN)
+    deadline = wallclock.perf_counter() + seconds
+    while True:
+        ready = poller.poll(0)  # a closed pipe answers POLLHUP: the reader meets the end of file
+        if ready:
+            return [by_descriptor[fd] for fd, _ in ready]
+        if wallclock.perf_counter() >= deadline:
+            return []
+
+
+def _spin_connections(conns, seconds: float) -> list:
     deadline = wallclock.perf_counter() + seconds
     while wallclock.perf_counter() < deadline:
-        for conn in conns:
-            if conn.poll():
-                return
+        ready = [conn for conn in conns if conn.poll()]
+        if ready:
+            return ready
+    return []
 
 
 # -- the shared-memory layout ------------------------------------------------------
@@ -534,6 +554,7 @@ class ParallelExecution(ExecutionBase):
         self.initialized = False
         self._deferred = None  # the observation (k, t) that the next step runs (see _step)
         self._prefetch: list = []  # (function, its _Prefetched inputs)
+        self._observed: list = []  # (block, every): own blocks the observers asked for, read ahead (_step)
         self._prefetch_failure: SimulationError | None = None
         # this process and the workers each on a core of their own: poll, do not sleep, between steps
         self.spin = SPIN_TIMEOUT if len(self.partition) + 1 <= (os.cpu_count() or 1) else 0.0
@@ -636,7 +657,10 @@ class ParallelExecution(ExecutionBase):
         its FMU through it; the master reads shared memory anyway."""
         names = list(variables)
         if self.owner[simulator] == MASTER:
-            return self.local.block(simulator, names, binary=binary, every=every)
+            block = self.local.block(simulator, names, binary=binary, every=every)
+            if self.initialized and self.memory is None:  # an observer's: read ahead, as a worker publishes it
+                self._observed.append((block, every))
+            return block
         if not self.initialized:
             return _RemoteBlock(self, simulator, names)
         proxy = self._entry(simulator, names, "Real", every)
@@ -694,6 +718,18 @@ class ParallelExecution(ExecutionBase):
         except SimulationError as err:
             self._prefetch_failure = err
 
+    def _read_ahead(self, k: int, t: float) -> None:
+        """The own blocks the observers read at ``k`` steps, ``t`` (s), read now, while the workers step
+        (they publish theirs at the end of their step): the observers, deferred into step ``k``, find
+        them read (a block is read once per version). A failure is left for the observer's own read,
+        which fails again where one process fails."""
+        for block, every in self._observed:
+            if k % every == 0:
+                try:
+                    block.get(t)
+                except SimulationError:
+                    return
+
     def _step(self, k: int) -> None:
         """Macro step ``k`` over every process (see the module docstring)."""
         local, method, h = self.local, self.algorithm.method, self.algorithm.h
@@ -719,6 +755,7 @@ class ParallelExecution(ExecutionBase):
         local.step(method, k, t, h)
         local.publish(k + 1, t + h)
         self._prefetch_inputs(k + 1, t + h)
+        self._read_ahead(k + 1, t + h)
         self._finish_step(k)
         self.clock.k = k + 1
 
@@ -878,8 +915,7 @@ class ParallelExecution(ExecutionBase):
         waiting = {self.conns[w]: w for w in workers}
         sentinels = {self.processes[w].sentinel: w for w in workers}
         while waiting:
-            _spin(waiting, self.spin)
-            for ready in wait(list(waiting) + list(sentinels)):
+            for ready in _spin(waiting, self.spin) or wait(list(waiting) + list(sentinels)):
                 if ready in waiting:
                     w = waiting.pop(ready)
                     try:

@@ -10,7 +10,8 @@ lozenge for N = 4), each starting 1 m from the leader's start towards its slot (
 observers and the recorder included, instantiation, initialization and process start-up
 excluded); the median of ``--repeat`` runs. ``--json`` prints
 ``{"runs": [{"agents": N, "workers": K, "steps": S, "wall_s": .., "us_per_agent_step": ..}, ...]}``
-with ``load_average`` and ``cores_available``: how many cores the largest K busy processes got
+(and, for ``K > 1``, ``ratio_paired``: the median of each run's time over the one-process run just
+before it) with ``load_average`` and ``cores_available``: how many cores the largest K busy processes got
 at once, before and after the runs (:func:`cores_available`; 2.0 on two free cores; this VM
 gave 1.5-2.0 within minutes), since a speed-up can only be read against it.
 """
@@ -84,6 +85,9 @@ def measure(agents: int, workers: list[int], stop_time: float, repeat: int) -> l
         wall = statistics.median(walls[k])
         runs.append({"agents": agents, "workers": k, "steps": steps, "wall_s": wall,
                      "us_per_agent_step": 1e6 * wall / (steps * agents), "wall_s_all": walls[k]})
+        if k != 1 and 1 in walls:  # each run against the one-process run just before it: a slow phase
+            # of this VM that spans both cancels (the ratio of the medians can pair runs minutes apart)
+            runs[-1]["ratio_paired"] = statistics.median(b / a for a, b in zip(walls[1], walls[k]))
     return runs
 
 
@@ -142,8 +146,9 @@ def main(argv=None) -> int:
         for r in measure(n, [k for k in workers if k <= n], args.stop_time, args.repeat):
             runs.append(r)
             if not args.json:
+                paired = f"  {r['ratio_paired']:.3f} of 1 process (paired)" if "ratio_paired" in r else ""
                 print(f"N = {n:3d}  K = {r['workers']}  {r['steps']} steps  {r['wall_s']:8.3f} s  "
-                      f"{r['us_per_agent_step']:7.1f} us per AUH-step", flush=True)
+                      f"{r['us_per_agent_step']:7.1f} us per AUH-step{paired}", flush=True)
     if capacity:
         capacity.append(cores_available(parallel))
     if args.json:

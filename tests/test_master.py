@@ -16,6 +16,7 @@ from auh_formation.trajectories import trajectory_from_parameters
 from conftest import ROOT
 from orchestrator.cli import main
 from orchestrator.formation.direct import defaults
+from orchestrator.formation.network import NetworkExchange
 from orchestrator.master.functions import AdjacencySum, LinearTransformation, Sum, VectorSum
 from orchestrator.master.osp import MD_NS, NS, OspError, read_osp
 from orchestrator.master.recorder import format_reals, read_table
@@ -90,6 +91,58 @@ def test_adjacency_sum_equals_the_neighbour_sums_and_reports_only_affected_recei
     assert f.calculate(0.0, {"in[0]"}) == {"out[1]"}
     assert f.calculate(0.0, {"in[1]"}) == {"out[0]", "out[2]"}
     assert f.calculate(0.0, set()) == ()
+
+
+def _bump(memory):
+    """An allocator handing out consecutive pieces of ``memory``."""
+    used = [0]
+
+    def allocate(shape):
+        view = memory[used[0]:used[0] + int(np.prod(shape))].reshape(shape)
+        used[0] += view.size
+        return view
+
+    return allocate, used
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: AdjacencySum("x", [[0, 1, 0], [1, 0, 2.5], [0, 1, 0]], 4),
+        lambda: NetworkExchange("n", None, [[0, 1, 0], [1, 0, 2.5], [0, 1, 0]], 4, 0.01, 0.0),
+        lambda: VectorSum("v", 3, 2),
+        lambda: Sum("s", 3),
+        lambda: LinearTransformation("l", 2.0, -1.0),
+    ],
+    ids=["AdjacencySum", "NetworkExchange", "VectorSum", "Sum", "LinearTransformation"],
+)
+def test_a_placed_function_computes_in_the_memory_it_was_given_as_before(make):
+    f, twin = make(), make()
+    rng = np.random.default_rng(7)
+    for port in f.inputs:
+        f.port(port)[:] = twin.port(port)[:] = rng.normal(size=f.inputs[port])
+    memory = np.full(sum({**f.inputs, **f.outputs}.values()), np.nan)
+    allocate, used = _bump(memory)
+    f.place(allocate)
+    assert used[0] == memory.size  # every port, once
+    for port in {**f.inputs, **f.outputs}:
+        assert np.shares_memory(f.port(port), memory)
+        assert_array_equal(f.port(port), twin.port(port))  # the values kept (outputs still zero)
+    for name in ("X", "Y"):  # a matrix of rows stays whole: one product over the ports in place
+        if hasattr(f, name):
+            matrix = getattr(f, name)
+            assert np.shares_memory(matrix, memory) and matrix.flags.c_contiguous
+            assert all(np.shares_memory(matrix[k], f.port(p)) for k, p in enumerate(f._matrices[name]))
+    f.calculate(0.0)
+    twin.calculate(0.0)
+    for port in f.outputs:
+        assert_array_equal(f.port(port), twin.port(port))
+    f.place(np.zeros)  # back into memory of its own
+    assert not any(np.shares_memory(f.port(port), memory) for port in {**f.inputs, **f.outputs})
+    memory[:] = np.nan
+    f.calculate(0.0)
+    for port in f.outputs:
+        assert_array_equal(f.port(port), twin.port(port))
 
 
 # -- a system that is not a formation ----------------------------------------------------------

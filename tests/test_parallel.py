@@ -13,7 +13,8 @@ import sys
 
 import pytest
 import tomlw
-from numpy.testing import assert_allclose
+import numpy as np
+from numpy.testing import assert_allclose, assert_array_equal
 
 from conftest import ROOT
 from orchestrator.cli import main
@@ -126,6 +127,32 @@ def test_workers_move_the_weights_through_the_pointer_ports(tmp_path):
     mine = {"auh3_controller", "auh4_controller"}
     assert {i.source.slave.name for i in inputs if isinstance(i.source, BinaryBlock)} == mine
     assert {o.binary.slave.name for o in outputs if o.binary is not None} == mine
+    assert_no_workers_left()
+
+
+def test_the_exchange_s_ports_are_the_shared_memory_and_the_master_copies_no_worker_s_weights():
+    """The function's X and Y live in shared memory: the worker publishes its controllers' W_hat into
+    their rows of X and its controllers read their rows of Y, so the master copies neither; after the
+    execution its ports are memory of their own again, with the values they had."""
+    form = prepare(ring(4, 2, stop_time=0.03))
+    (f,) = form.structure.functions
+    with execution_of(form) as execution:
+        execution.initialize()
+        assert execution.run(3).completed
+        ((_, inputs, outputs, _),) = execution.functions
+        data = execution.data
+        assert np.shares_memory(f.X, data) and np.shares_memory(f.Y, data)
+        assert f.X.flags.c_contiguous and [f.port(f"in[{k}]").ctypes.data for k in range(4)] == \
+            [f.X.ctypes.data + k * f.X.strides[0] for k in range(4)]
+        theirs = {"auh1_controller", "auh2_controller"}
+        assert {i.source.simulator for i in inputs if getattr(i, "in_place", False)} == theirs
+        assert {o.target.simulator for o in outputs if o.in_place} == theirs
+        X, Y = f.X.copy(), f.Y.copy()
+        assert np.count_nonzero(X) == X.size  # every row published (the worker's into shared memory)
+    assert not np.shares_memory(f.X, data) and f.X.base is None and f.Y.base is None
+    assert_array_equal(f.X, X)
+    assert_array_equal(f.Y, Y)
+    assert np.count_nonzero(Y) == Y.size  # the sums of the last exchange, kept
     assert_no_workers_left()
 
 

@@ -435,9 +435,7 @@ class NetworkExchange(Function):
                          period)
         self.spec, self.adjacency = spec, A
         self.exchange_period, self.start_time = exchange_period, start_time
-        self.X = np.zeros((n, dimension))  # the input ports are its rows: no copy into the channel
-        for k in range(n):
-            self.buffers[f"in[{k}]"] = self.X[k]
+        self.X = self._rows("X", list(self.inputs))  # the input ports are its rows: no copy into the channel
         self._index = {f"in[{k}]": k for k in range(n)}
         self.channel: Channel | None = None
 

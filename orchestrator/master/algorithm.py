@@ -79,6 +79,8 @@ class _FunctionInput:
     def __init__(self, source: RealBlock, buffer: np.ndarray, port: str, revision):
         self.source, self.buffer, self.port, self.revision = source, buffer, port, revision
         self.seen = None
+        # a source that writes the port itself (a parallel worker's, into shared memory): nothing to copy
+        self.in_place = getattr(source, "in_place", False) and _same_memory(source.values, buffer)
 
     def __call__(self, t: float) -> bool:
         """Copy if there is something new; True if the port changed."""
@@ -87,8 +89,15 @@ class _FunctionInput:
             if count == self.seen:
                 return False
             self.seen = count
-        self.buffer[:] = self.source.get(t)
+        values = self.source.get(t)
+        if not self.in_place:
+            self.buffer[:] = values
         return True
+
+
+def _same_memory(a: np.ndarray, b: np.ndarray) -> bool:
+    """``a`` and ``b`` are views of the same values (start, length and strides)."""
+    return a.__array_interface__ == b.__array_interface__
 
 
 class _FunctionOutput:
@@ -103,10 +112,12 @@ class _FunctionOutput:
     def __init__(self, port: str, values: np.ndarray, target: RealBlock | None, binary: BinaryBlock | None):
         self.port, self.values, self.target, self.binary = port, values, target, binary
         self.attached = False
+        # a target that reads the port itself (a parallel worker's, in shared memory): only flag it
+        self.in_place = getattr(target, "in_place", False) and _same_memory(target.values, values)
 
     def __call__(self, t: float) -> None:
         if self.binary is None:
-            self.target.set(t, self.values)
+            self.target.set(t, None if self.in_place else self.values)
         elif not self.attached:  # before, the target keeps its Real inputs' values
             self.binary.attach(t)
             self.attached = True
@@ -224,7 +235,7 @@ def propagate(order: list[str], incoming: dict, t: float) -> None:
             transfer.propagate(t)
 
 
-def resolve_functions(structure: SystemStructure, block, integer, binary=None) -> list[tuple]:
+def resolve_functions(structure: SystemStructure, block, integer, binary=None, source_of=None) -> list[tuple]:
     """``(function, inputs, outputs, gated)`` per function of the structure.
 
     ``block(simulator, variables)`` gives the object a connection reads or writes
@@ -234,7 +245,8 @@ def resolve_functions(structure: SystemStructure, block, integer, binary=None) -
     ``binary(simulator, prefix, variables, values=None)`` gives the OSMP binary variable of a
     connection that declares one, or None for a simulator of another process (a pointer is valid
     only in its own process); without it, or where it answers None, such connections use
-    ``block``.
+    ``block``. ``source_of(connection)``, if given, gives what a function input reads instead of
+    ``block``; an object with a true ``in_place`` whose values are the port's slice is not copied.
     """
     functions = []
     for f in structure.functions:
@@ -244,7 +256,7 @@ def resolve_functions(structure: SystemStructure, block, integer, binary=None) -
                 continue
             source = binary(c.source, c.binary, c.source_variables) if c.binary and binary else None
             if source is None:
-                source = block(c.source, c.source_variables)
+                source = source_of(c) if source_of is not None else block(c.source, c.source_variables)
             inputs.append(_FunctionInput(source, f.port(c.port)[c.offset:c.offset + len(c.source_variables)], c.port,
                                          integer(c.source, c.revision) if c.revision else None))
         outputs = []

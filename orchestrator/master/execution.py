@@ -144,7 +144,7 @@ class ExecutionBase:
                 self._observe(done, t_next)
                 if progress is not None:
                     progress(done, t_next)
-            self._settle()
+            self._settle_last()
             wall = wallclock.perf_counter() - wall0
             self._recheck(algorithm.time(steps))
             self._end_run(True)
@@ -171,6 +171,10 @@ class ExecutionBase:
 
     def _settle(self) -> None:
         """Run any deferred observation (before the run ends at a completed step)."""
+
+    def _settle_last(self) -> None:
+        """The deferred observation of a completed run's last step."""
+        self._settle()
 
     def _recheck(self, t: float) -> None:
         """After the last step of a completed run: every fixed binary output checked once more (D62)."""

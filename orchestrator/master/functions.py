@@ -37,10 +37,43 @@ class Function:
             raise ValueError(f"function {name}: period must be >= 1 step, got {period}")
         self.name, self.inputs, self.outputs, self.period = name, dict(inputs), dict(outputs), period
         self.buffers = {port: np.zeros(size) for port, size in {**self.inputs, **self.outputs}.items()}
+        self._matrices: dict[str, list[str]] = {}  # attribute -> the ports that are its rows
 
     def port(self, name: str) -> np.ndarray:
         """The buffer of a port (written in place by the algorithm and by :meth:`calculate`)."""
         return self.buffers[name]
+
+    def _rows(self, attribute: str, ports: list[str]) -> np.ndarray:
+        """One matrix ``self.<attribute>`` whose rows are the buffers of ``ports`` (all of one size),
+        kept whole by :meth:`place`."""
+        matrix = np.zeros((len(ports), self.buffers[ports[0]].size))
+        setattr(self, attribute, matrix)
+        self._matrices[attribute] = list(ports)
+        for row, port in zip(matrix, ports):
+            self.buffers[port] = row
+        return matrix
+
+    def place(self, allocate) -> None:
+        """Move every port buffer into memory that ``allocate(shape)`` gives (a float64 array), keeping
+        the values: a parallel execution puts the ports into shared memory, where the processes that
+        own the connected simulators read and write them in place. A matrix of rows stays whole."""
+        rows = set()
+        for attribute, ports in self._matrices.items():
+            old = getattr(self, attribute)
+            matrix = allocate(old.shape)
+            matrix[...] = old
+            setattr(self, attribute, matrix)
+            for row, port in zip(matrix, ports):
+                self.buffers[port] = row
+            rows.update(ports)
+        for port, old in list(self.buffers.items()):
+            if port not in rows:
+                self.buffers[port] = allocate(old.shape)
+                self.buffers[port][...] = old
+        self._bind()
+
+    def _bind(self) -> None:
+        """Re-derive any reference to the port buffers after :meth:`place` (none here)."""
 
     def calculate(self, t: float, changed: Collection[str] | None = None) -> Collection[str] | None:
         """Compute the outputs at time ``t`` (s) from the inputs.
@@ -73,7 +106,10 @@ class VectorSum(Function):
         if input_count < 1 or dimension < 1:
             raise ValueError(f"function {name}: inputCount and dimension must be >= 1")
         super().__init__(name, {f"in[{i}]": dimension for i in range(input_count)}, {"out": dimension})
-        self._inputs = [self.buffers[f"in[{i}]"] for i in range(input_count)]
+        self._bind()
+
+    def _bind(self):
+        self._inputs = [self.buffers[f"in[{i}]"] for i in range(len(self.inputs))]
 
     def calculate(self, t, changed=None):
         if changed is not None and not changed:
@@ -113,11 +149,8 @@ class AdjacencySum(Function):
         super().__init__(name, {f"in[{k}]": dimension for k in range(n)}, {f"out[{i}]": dimension for i in range(n)},
                          period)
         self.adjacency = A
-        self.X = np.zeros((n, dimension))
-        self.Y = np.zeros((n, dimension))
-        for k in range(n):
-            self.buffers[f"in[{k}]"] = self.X[k]
-            self.buffers[f"out[{k}]"] = self.Y[k]
+        self.X = self._rows("X", list(self.inputs))
+        self.Y = self._rows("Y", list(self.outputs))
         self._receivers = {f"in[{k}]": tuple(f"out[{i}]" for i in np.flatnonzero(A[:, k])) for k in range(n)}
 
     def calculate(self, t, changed=None):

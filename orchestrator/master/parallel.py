@@ -31,13 +31,19 @@ blocks, when there are no more processes than cores (docs/deviations.md D53).
 Shared memory holds one slot per published block (one ``fmi2GetReal`` per block and
 step): the outputs another process reads through a connection (two slots, ``t_k`` and
 ``t_{k+1}``, since the owner writes the new one while the others read the old one), the
-function inputs and their revision counters (a connection that declares an OSMP binary
-variable moves through it: the owner copies the FMU's buffer into the slot, or hands the FMU
-the slot's address, valid in the owner's process), and the blocks the observers asked for with
+revision counters of the function inputs, and the blocks the observers asked for with
 :meth:`ParallelExecution.block` before :meth:`ParallelExecution.run` (two slots: they are read
-while the workers step). A block read only by revision-gated function inputs is read from its
-FMU only when its counter moved, as in one process. An observer that fails while the workers
-step ends the run inside that step (``Outcome.mid_step``).
+while the workers step). It also holds the functions' ports themselves
+(:meth:`~orchestrator.master.functions.Function.place`): a worker publishes a function input
+straight into its port, when its revision counter moved (as one process reads it), and its
+simulators read a function output from its port when the master flagged it, so the master
+copies neither way (a connection that declares an OSMP binary variable moves through it: the
+owner copies the FMU's buffer into the port, or hands the FMU the port's address, valid in the
+owner's process). When the execution closes, the ports move back into memory of their own.
+The master reads its own blocks that the observers of ``t_{k+1}`` read at the end of step
+``k``, while the workers publish theirs, and before a completed run's last observation every
+worker publishes every block once more. An observer that fails while the workers step ends
+the run inside that step (``Outcome.mid_step``).
 
 The numbers equal one process bit for bit when every connection between two processes
 comes from a simulator that steps *later* in the order than its target (it then reads the
@@ -135,9 +141,16 @@ class Entry:
     every: int = 1  # published after the steps k with k % every == 0 (and at the end of a run)
     offset: int = 0
     binary: str | None = None  # the owner moves it through this OSMP binary variable of its FMU
+    #: the values are a slice of a function's port, placed in shared memory (``offset`` points into
+    #: it): the owner publishes into the port, or its FMU reads the port, and the master copies nothing
+    port: bool = False
+    flag_at: int = 0  # an input entry's set flag, when its values are a port
 
     @property
     def size(self) -> int:
+        """Values of shared memory it takes besides a port's."""
+        if self.port:
+            return 1 if self.kind == "input" else 0
         return len(self.names) * self.slots + (1 if self.kind == "input" else 0)
 
     def views(self, data: np.ndarray) -> list[np.ndarray]:
@@ -145,7 +158,8 @@ class Entry:
         return [data[self.offset + i * n:self.offset + (i + 1) * n] for i in range(self.slots)]
 
     def flag(self, data: np.ndarray) -> np.ndarray:
-        return data[self.offset + len(self.names):self.offset + len(self.names) + 1]
+        at = self.flag_at if self.port else self.offset + len(self.names)
+        return data[at:at + 1]
 
 
 def _open_shared(size: int, name: str | None = None) -> tuple[SharedMemory, np.ndarray]:
@@ -168,6 +182,7 @@ class SharedBlock:
 
     def __init__(self, entry: Entry, clock: _Clock, failed: Callable[[], str | None], data: np.ndarray | None = None):
         self.entry, self.names, self.n, self.simulator = entry, list(entry.names), len(entry.names), entry.simulator
+        self.in_place = entry.port  # its values are a function's port (see Entry.port)
         self._clock, self._failed = clock, failed
         self._views = self._flag = None
         if data is not None:
@@ -189,7 +204,7 @@ class SharedBlock:
         return self._views[self._clock.k % len(self._views)]
 
     def set(self, t: float, values: np.ndarray | None = None) -> None:
-        if values is not None:
+        if values is not None and not self.in_place:
             self._views[0][:] = values
         self._flag[0] = 1.0
 
@@ -331,7 +346,7 @@ class _Partition:
     def attach(self, data: np.ndarray, entries: list[Entry], owner: int, clock: _Clock) -> None:
         """Resolve the stepping data path over the shared slots of ``entries``."""
         self.data = data
-        by_key = {(e.simulator, e.names, e.kind): e for e in entries}
+        by_key = {(e.simulator, e.names, e.kind): e for e in entries if not e.port}
 
         def block(simulator, variables):
             if simulator in self.slaves:
@@ -428,8 +443,8 @@ def _worker_main(plan: _Plan, conn) -> None:
 def _serve(plan: _Plan, conn, state: dict, logs: list) -> None:
     partition, clock = state["partition"], _Clock()
 
-    def attach(name, entries):
-        state["memory"], data = _open_shared(sum(e.size for e in entries), name)
+    def attach(name, entries, size):
+        state["memory"], data = _open_shared(size, name)
         partition.attach(data, entries, plan.index, clock)
         partition.publish(0, plan.start)
 
@@ -555,6 +570,9 @@ class ParallelExecution(ExecutionBase):
         self._deferred = None  # the observation (k, t) that the next step runs (see _step)
         self._prefetch: list = []  # (function, its _Prefetched inputs)
         self._observed: list = []  # (block, every): own blocks the observers asked for, read ahead (_step)
+        self._placed: list = []  # the functions whose ports are in the shared memory
+        self._flushed_at: int | None = None  # the step the workers last published everything at
+        self.functions: list = []
         self._prefetch_failure: SimulationError | None = None
         # this process and the workers each on a core of their own: poll, do not sleep, between steps
         self.spin = SPIN_TIMEOUT if len(self.partition) + 1 <= (os.cpu_count() or 1) else 0.0
@@ -605,8 +623,12 @@ class ParallelExecution(ExecutionBase):
             self.local.close()
             self.local = None
         if self.memory is not None:
+            self._release_functions()
             self.data = None
-            self.memory.close()
+            try:
+                self.memory.close()
+            except BufferError:  # a view still alive somewhere: the mapping goes with it
+                pass
             self.memory.unlink()
             self.memory = None
 
@@ -688,7 +710,7 @@ class ParallelExecution(ExecutionBase):
 
     # -- running ---------------------------------------------------------------
     def _start_run(self) -> None:
-        self._deferred = self._prefetch_failure = None
+        self._deferred = self._prefetch_failure = self._flushed_at = None
         self.functions, self._prefetch = [], []
         for f, inputs, outputs, gated in self._attach():
             own = [_Prefetched(i) if not isinstance(i.source, SharedBlock) else i for i in inputs]
@@ -759,17 +781,24 @@ class ParallelExecution(ExecutionBase):
         self._finish_step(k)
         self.clock.k = k + 1
 
+    def _settle_last(self) -> None:
+        self._flush()  # first: a block published every N steps is read at a last step off that grid too
+        self._settle()
+
     def _end_run(self, consistent: bool) -> None:
         if consistent and self.failure is None:
             self._flush()  # every instance at the last completed step: the observers may read it
 
     def _flush(self) -> None:
-        """Publish every block at the last completed step (for the observers' last reads); never raises."""
+        """Publish every block at the last completed step (for the observers' last reads), once; never raises."""
+        if self._flushed_at == self.clock.k:
+            return
         try:
             workers = [w for w in range(len(self.conns)) if self.processes[w].is_alive()]
             for w in workers:
                 self._send(w, ("flush",))
             self._gather(workers, "flush")
+            self._flushed_at = self.clock.k
         except SimulationError as err:
             self.failure = str(err)
 
@@ -795,11 +824,17 @@ class ParallelExecution(ExecutionBase):
             entries = list(self.entries.values())
             offset = 0
             for e in entries:
-                e.offset, offset = offset, offset + e.size
-            self.memory, self.data = _open_shared(offset)
+                if e.port and e.kind == "input":
+                    e.flag_at, offset = offset, offset + 1
+                elif not e.port:
+                    e.offset, offset = offset, offset + e.size
+            functions = self.structure.functions
+            ports = sum(size for f in functions for size in {**f.inputs, **f.outputs}.values())
+            self.memory, self.data = _open_shared(offset + ports)
             self.data[:] = 0.0
+            self._place_functions(offset)
             for w in range(len(self.conns)):
-                self._send(w, ("attach", self.memory.name, entries))
+                self._send(w, ("attach", self.memory.name, entries, len(self.data)))
             self.local.attach(self.data, entries, MASTER, self.clock)
             self.local.publish(0, self.start_time)
             self._gather(range(len(self.conns)), "publishing the initial values")
@@ -812,6 +847,11 @@ class ParallelExecution(ExecutionBase):
             kind = "input" if (simulator, tuple(variables), "input") in self.entries else "Real"
             return SharedBlock(self.entries[(simulator, tuple(variables), kind)], self.clock, self._failed, self.data)
 
+        def source(c):  # a function input from another process: its port entry
+            if self.owner[c.source] == MASTER:
+                return block(c.source, c.source_variables)
+            return SharedBlock(self.entries[self._port_key(c)], self.clock, self._failed, self.data)
+
         def integer(simulator, variable):
             if self.owner[simulator] == MASTER:
                 return self.local.slaves[simulator].integer_reader(variable)
@@ -822,10 +862,45 @@ class ParallelExecution(ExecutionBase):
                 return None  # a pointer of another process: the shared slot (its owner uses the pointer)
             return binary_block(self.local.slaves[simulator], prefix, list(variables), values)
 
-        return resolve_functions(self.structure, block, integer, binary)
+        return resolve_functions(self.structure, block, integer, binary, source)
 
     def _failed(self) -> str | None:
         return self.failure
+
+    @staticmethod
+    def _port_key(c) -> tuple:
+        """The entry of a function input from another process: its own, the slice of the function's port."""
+        return c.source, tuple(c.source_variables), ("port", c.function, c.port, c.offset)
+
+    def _place_functions(self, offset: int) -> None:
+        """Every function's ports into shared memory from ``offset`` on (:meth:`Function.place`), and the
+        port entries pointed at their slices."""
+        def allocate(shape):
+            nonlocal offset
+            view = self.data[offset:offset + math.prod(shape)].reshape(shape)
+            offset += view.size
+            return view
+
+        for f in self.structure.functions:
+            f.place(allocate)
+        self._placed = list(self.structure.functions)
+
+        def at(c):  # the offset of a function connection's slice of its port
+            return (self.structure.function(c.function).port(c.port).ctypes.data - self.data.ctypes.data) // 8 + c.offset
+
+        for c in self.structure.function_inputs:
+            if self.owner[c.source] != MASTER:
+                self.entries[self._port_key(c)].offset = at(c)
+        for c in self.structure.function_outputs:
+            if self.owner[c.target] != MASTER:
+                self.entries[(c.target, tuple(c.target_variables), "input")].offset = at(c)
+
+    def _release_functions(self) -> None:
+        """The placed functions' ports back into memory of their own (before the shared memory goes)."""
+        for f in self._placed:
+            f.place(np.zeros)
+        self._placed = []
+        self.functions, self._prefetch = [], []
 
     def _layout(self) -> None:
         """The published blocks the structure needs (connections between processes, function ports)."""
@@ -836,19 +911,19 @@ class ParallelExecution(ExecutionBase):
                 entry = self._declare(c.source, c.source_variables, "Real")
                 entry.slots, entry.ungated, entry.every = 2, True, 1
                 entry.binary = entry.binary or c.source_binary  # the owner reads its FMU through it
+        # a function's ports from and to other processes are its own buffers, placed in shared memory
+        # (Function.place): the owner publishes into an input port when its revision counter moved, the
+        # master writes an output port and flags it
         for c in self.structure.function_inputs:
             if self.owner[c.source] != MASTER:
-                entry = self._declare(c.source, c.source_variables, "Real")
-                entry.every, entry.binary = 1, entry.binary or c.binary
-                if c.revision and (entry.gate in (None, c.revision)) and not entry.ungated:
-                    entry.gate = c.revision
-                else:
-                    entry.ungated = True
+                self.entries[self._port_key(c)] = Entry(self.owner[c.source], c.source, tuple(c.source_variables),
+                                                        "Real", gate=c.revision, binary=c.binary, port=True)
                 if c.revision:
                     self._declare(c.source, (c.revision,), "Integer").every = 1
         for c in self.structure.function_outputs:
             if self.owner[c.target] != MASTER:
-                self._declare(c.target, c.target_variables, "input").binary = c.binary
+                entry = self._declare(c.target, c.target_variables, "input")
+                entry.binary, entry.port = c.binary, True
         for entry in self.entries.values():
             if entry.ungated:
                 entry.gate = None

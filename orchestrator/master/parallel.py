@@ -448,9 +448,8 @@ def _serve(plan: _Plan, conn, state: dict, logs: list) -> None:
         partition.attach(data, entries, plan.index, clock)
         partition.publish(0, plan.start)
 
-    def flush(t):  # the end of a run: every block published, every fixed pointer checked once more
-        partition.publish(clock.k, t, True)
-        partition.recheck_pointers(t)
+    def now():
+        return plan.start + clock.k * plan.h
 
     while True:
         _spin((conn,), plan.spin)
@@ -470,7 +469,9 @@ def _serve(plan: _Plan, conn, state: dict, logs: list) -> None:
             return
         else:
             command, *args = pickle.loads(message)
-            call = {"attach": lambda: attach(*args), "flush": lambda: flush(plan.start + clock.k * plan.h)}.get(
+            call = {"attach": lambda: attach(*args),  # the end of a run: every block published, and then
+                    "flush": lambda: partition.publish(clock.k, now(), True),  # (completed) every fixed pointer
+                    "recheck": lambda: partition.recheck_pointers(now())}.get(  # checked once more
                 command, lambda: _COMMANDS[command](partition, *args))
             _answer(conn, command, plan, logs, call)
 
@@ -727,7 +728,11 @@ class ParallelExecution(ExecutionBase):
             super()._observe(k, t)
 
     def _recheck(self, t: float) -> None:
-        self.local.recheck_pointers(t)  # the workers' own at their flush (_end_run)
+        workers = [w for w in range(len(self.conns)) if self.processes[w].is_alive()]
+        for w in workers:
+            self._send(w, ("recheck",))
+        self.local.recheck_pointers(t)  # meanwhile
+        self._gather(workers, "checking the fixed pointers")
 
     def _prefetch_inputs(self, k: int, t: float) -> None:
         """The function inputs of step ``k`` at ``t`` (s) from this process's own simulators, read now,

@@ -142,13 +142,14 @@ def test_a_binary_variable_the_fmu_lacks_is_a_structure_error(fmus, side):
                                                SystemStructure)
 
     eta, tau_ext = tuple(f"eta[{i}]" for i in range(1, 7)), tuple(f"tau_ext[{i}]" for i in range(1, 7))
+    tau = tuple(f"tau[{i}]" for i in range(1, 7))  # (an input has one source: the connection writes tau_ext)
     structure = SystemStructure(
         [Simulator("plant", fmus["auh_plant"]), Simulator("other", fmus["auh_plant"])],
         connections=[Connection("other", eta, "plant", tau_ext, source_binary="nu" if side == "connection source"
                                 else None, target_binary="tau_ext" if side == "connection target" else None)],
         functions=[VectorSum("sum", 1, 6)],
         function_inputs=[FunctionInput("plant", eta, "sum", "in[0]", binary="nu" if side == "function input" else None)],
-        function_outputs=[FunctionOutput("sum", "out", "plant", tau_ext,
+        function_outputs=[FunctionOutput("sum", "out", "plant", tau,
                                          binary="tau_ext" if side == "function output" else None)])
     with Execution(structure, FixedStepAlgorithm(0.01)) as execution:
         with pytest.raises(StructureError, match=r"(plant|other): no binary variable (nu|tau_ext)\.base\.lo"):

@@ -145,6 +145,23 @@ def test_a_placed_function_computes_in_the_memory_it_was_given_as_before(make):
         assert_array_equal(f.port(port), twin.port(port))
 
 
+@pytest.mark.parametrize("writers", ["two connections", "a connection and a function", "two functions"])
+def test_an_input_written_by_two_sources_is_refused(writers):
+    from orchestrator.master.structure import (Connection, FunctionOutput, Simulator, StructureError,
+                                               SystemStructure)
+
+    sims = [Simulator(n, "x.fmu") for n in ("a", "b", "c")]
+    connections = [Connection("a", ("y",), "c", ("u",))] if writers != "two functions" else []
+    if writers == "two connections":
+        connections.append(Connection("b", ("y",), "c", ("u",)))
+    outputs = [FunctionOutput(f"f{i}", "out", "c", ("u",)) for i in range(2 if writers == "two functions" else
+                                                                           1 if writers != "two connections" else 0)]
+    functions = [LinearTransformation(f"f{i}") for i in range(len(outputs))]
+    structure = SystemStructure(sims, connections, functions, [], outputs)
+    with pytest.raises(StructureError, match=r"c\.u is written by .+ and by .+; connect each input to one source"):
+        structure.check()
+
+
 # -- a system that is not a formation ----------------------------------------------------------
 def _variable(sim, name):
     return E.Variable(simulator=sim, name=name)

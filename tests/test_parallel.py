@@ -315,10 +315,11 @@ def test_the_master_reads_its_observers_blocks_while_the_workers_step(monkeypatc
 def test_a_failing_read_ahead_is_left_for_the_observer_as_in_one_process(monkeypatch):
     from orchestrator.master.slave import RealBlock, SimulationError
 
-    get, outcomes, watched = RealBlock.get, {}, {}
+    get, outcomes, watched, calls_after_failure = RealBlock.get, {}, {}, []
 
     def failing(self, t):
         if self is watched.get("block") and t >= 0.04 - 1e-12:
+            calls_after_failure[-1] += 1
             raise SimulationError(f"{self.slave.name}.eta[1] is not finite at t = {t:.6g} s", self.slave.name, t)
         return get(self, t)
 
@@ -327,12 +328,74 @@ def test_a_failing_read_ahead_is_left_for_the_observer_as_in_one_process(monkeyp
         with execution_of(prepare(ring(4, workers, stop_time=0.1))) as execution:
             execution.initialize()
             watcher = _Watcher(execution, "auh4_plant", 2, [])
-            watched["block"] = watcher.block
+            watched["block"], calls_after_failure[len(calls_after_failure):] = watcher.block, [0]
             execution.add_observer(watcher)
             outcomes[workers] = execution.run(8)
-    for outcome in outcomes.values():
-        assert not outcome.completed and outcome.steps == 4
+    for outcome in outcomes.values():  # failed between the steps, after step 4, as one process fails
+        assert not outcome.completed and outcome.steps == 4 and not outcome.mid_step
         assert outcome.error == "auh4_plant.eta[1] is not finite at t = 0.04 s"
+    assert calls_after_failure == [1, 1]  # the failed read is not repeated: one read of the failing block each
+
+
+def test_a_failing_pointer_check_after_the_last_step_fails_the_run_and_leaves_no_answer_behind(monkeypatch):
+    """The end-of-run check of the fixed pointers (D62) runs in every process; one that fails fails the
+    run, and every worker's answer to it is read, so the next question gets its own answer."""
+    from orchestrator.master.slave import SimulationError, Slave
+
+    recheck = Slave.recheck_pointers
+
+    def failing(self, t):
+        if self.name == "auh4_controller":  # one of the master's own
+            raise SimulationError("auh4_controller.W_hat: the FMU moved its buffer", self.name, t)
+        recheck(self, t)
+
+    monkeypatch.setattr(Slave, "recheck_pointers", failing)
+    with execution_of(prepare(ring(4, 2, stop_time=0.1))) as execution:
+        execution.initialize()
+        outcome = execution.run(5)
+        assert not outcome.completed and outcome.steps == 5
+        assert outcome.error == "auh4_controller.W_hat: the FMU moved its buffer"
+        assert execution.value("auh1_controller", "mode") == 1  # a worker's answer, not a stale one
+        assert execution.value("auh2_controller", "funnel_violations") == 0
+    assert_no_workers_left()
+
+
+def test_a_worker_that_dies_after_the_last_step_fails_the_run(monkeypatch):
+    from orchestrator.master import parallel
+
+    settle_last = parallel.ParallelExecution._settle_last
+
+    def killing(self):
+        self.processes[0].kill()
+        self.processes[0].join(10)
+        settle_last(self)
+
+    monkeypatch.setattr(parallel.ParallelExecution, "_settle_last", killing)
+    with execution_of(prepare(ring(4, 2, stop_time=0.1))) as execution:
+        execution.initialize()
+        outcome = execution.run(5)
+    assert not outcome.completed and outcome.steps == 5
+    assert "worker 1 (auh1_controller .. auh2_plant" in outcome.error and "died" in outcome.error
+    assert_no_workers_left()
+
+
+def test_a_structure_s_functions_serve_one_parallel_execution_at_a_time():
+    from orchestrator.master.slave import SimulationError
+
+    form = prepare(ring(4, 2, stop_time=0.1))
+    with execution_of(form) as first:
+        first.initialize()
+        watcher = first.block("auh1_plant", ["eta[1]"])  # a worker's block, read through shared memory
+        assert first.run(2).completed
+        with execution_of(form) as second:
+            second.initialize()
+            with pytest.raises(StructureError, match="weight_exchange: its ports are in the shared memory .+ of "
+                                                     "another parallel execution; close that one first"):
+                second.run(2)
+        assert first.run(2).completed  # the first one's ports are where its workers write them
+    with pytest.raises(SimulationError, match="its execution is closed"):
+        watcher.get(0.02)  # no read of unmapped memory
+    assert_no_workers_left()
 
 
 @pytest.mark.parametrize("stop_at", [7, 20])

@@ -38,6 +38,7 @@ class Function:
         self.name, self.inputs, self.outputs, self.period = name, dict(inputs), dict(outputs), period
         self.buffers = {port: np.zeros(size) for port, size in {**self.inputs, **self.outputs}.items()}
         self._matrices: dict[str, list[str]] = {}  # attribute -> the ports that are its rows
+        self.placed_in: str | None = None  # the shared memory its ports are in (a parallel execution's)
 
     def port(self, name: str) -> np.ndarray:
         """The buffer of a port (written in place by the algorithm and by :meth:`calculate`)."""
@@ -56,7 +57,12 @@ class Function:
     def place(self, allocate) -> None:
         """Move every port buffer into memory that ``allocate(shape)`` gives (a float64 array), keeping
         the values: a parallel execution puts the ports into shared memory, where the processes that
-        own the connected simulators read and write them in place. A matrix of rows stays whole."""
+        own the connected simulators read and write them in place, and back with ``np.zeros``.
+
+        A matrix of rows declared with :meth:`_rows` stays whole. A subclass that keeps other
+        references to its buffers re-derives them in :meth:`_bind`; one that computes on buffers it
+        made itself, outside :attr:`buffers`, would compute on memory nobody writes any more.
+        """
         rows = set()
         for attribute, ports in self._matrices.items():
             old = getattr(self, attribute)

@@ -111,10 +111,17 @@ def _spin(conns, seconds: float) -> list:
 def _spin_connections(conns, seconds: float) -> list:
     deadline = wallclock.perf_counter() + seconds
     while wallclock.perf_counter() < deadline:
-        ready = [conn for conn in conns if conn.poll()]
+        ready = [conn for conn in conns if _readable(conn)]
         if ready:
             return ready
     return []
+
+
+def _readable(conn) -> bool:
+    try:
+        return conn.poll()
+    except OSError:  # a broken pipe (Windows raises here): readable, the reader meets the end
+        return True
 
 
 # -- the shared-memory layout ------------------------------------------------------
@@ -123,9 +130,11 @@ class Entry:
     """One published block (or one function output) in shared memory.
 
     ``kind``: ``"Real"`` / ``"Integer"`` (outputs published by ``owner`` after every step) or
-    ``"input"`` (values the master writes into ``owner``'s simulator, with a set flag after them).
+    ``"input"`` (values the master writes into ``owner``'s simulator, with a set flag: after them,
+    or at ``flag_at`` when they are a function's port).
     ``slots``: 2 for a block read through a connection while its owner steps, else 1.
-    ``gate``: the Integer revision counter, if only gated function inputs read the block.
+    ``gate``: the Integer revision counter: the owner publishes only when it moved (a function
+    input's port, or a block only gated function inputs read).
     ``binary``: the prefix of the FMU's OSMP-style pointer variables standing for the block (a
     function connection that declares one); the owner then copies the FMU's buffer into the
     slot, or hands the FMU the slot's address (valid in the owner's process, where it is mapped).
@@ -163,8 +172,22 @@ class Entry:
 
 
 def _open_shared(size: int, name: str | None = None) -> tuple[SharedMemory, np.ndarray]:
+    """The shared memory and its float64 view. The view holds an export of the mapping, so the mapping
+    cannot be unmapped while any view of it lives (``np.ndarray(buffer=...)`` would not pin it)."""
     memory = SharedMemory(name=name, create=name is None, size=max(8 * size, 8))
-    return memory, np.ndarray((size,), dtype=np.float64, buffer=memory.buf)
+    return memory, np.frombuffer(memory.buf, dtype=np.float64, count=size)
+
+
+#: shared memory that could not be closed because a view of it outlived its execution: kept mapped
+#: (and out of the garbage collector's reach) rather than unmapped under that view
+_LINGERING: list[SharedMemory] = []
+
+
+def _close_shared(memory: SharedMemory) -> None:
+    try:
+        memory.close()
+    except BufferError:
+        _LINGERING.append(memory)
 
 
 class _Clock:
@@ -193,12 +216,16 @@ class SharedBlock:
         self._views = self.entry.views(data)
         self._flag = self.entry.flag(data) if self.entry.kind == "input" else None
 
+    def unbind(self) -> None:
+        """Let go of the shared memory (its execution closed): a later read fails with the reason."""
+        self._views = self._flag = None
+
     @property
     def values(self) -> np.ndarray:
         return self._views[self._clock.k % len(self._views)]
 
     def get(self, t: float) -> np.ndarray:
-        problem = self._failed()
+        problem = self._failed() if self._views is not None else "its execution is closed"
         if problem:  # after a failure the slots may hold half a step: never hand them out
             raise SimulationError(f"{self.simulator}: no values at t = {t:.6g} s ({problem})", self.simulator, t)
         return self._views[self._clock.k % len(self._views)]
@@ -436,7 +463,7 @@ def _worker_main(plan: _Plan, conn) -> None:
             state["partition"].close()
             state["partition"].data = None
         if state["memory"] is not None:
-            state["memory"].close()
+            _close_shared(state["memory"])
     exit_skipping_library_teardown(0)
 
 
@@ -575,6 +602,7 @@ class ParallelExecution(ExecutionBase):
         self._flushed_at: int | None = None  # the step the workers last published everything at
         self.functions: list = []
         self._prefetch_failure: SimulationError | None = None
+        self._read_failure: SimulationError | None = None  # of _read_ahead, for the next observation
         # this process and the workers each on a core of their own: poll, do not sleep, between steps
         self.spin = SPIN_TIMEOUT if len(self.partition) + 1 <= (os.cpu_count() or 1) else 0.0
 
@@ -625,11 +653,10 @@ class ParallelExecution(ExecutionBase):
             self.local = None
         if self.memory is not None:
             self._release_functions()
+            for proxy in self.proxies:
+                proxy.unbind()
             self.data = None
-            try:
-                self.memory.close()
-            except BufferError:  # a view still alive somewhere: the mapping goes with it
-                pass
+            _close_shared(self.memory)  # (kept mapped if a view of it is still alive somewhere)
             self.memory.unlink()
             self.memory = None
 
@@ -677,7 +704,9 @@ class ParallelExecution(ExecutionBase):
         end. A worker's is published then if asked for after :meth:`initialize` and before
         :meth:`run`; asked for during initialization, it is read by a message. ``binary`` (an
         OSMP binary output standing for the variables): the worker that publishes the block reads
-        its FMU through it; the master reads shared memory anyway."""
+        its FMU through it; the master reads shared memory anyway. A block of the master's own
+        simulators asked for after :meth:`initialize` and before :meth:`run` is an observer's: the
+        master reads it at the end of every step ``k`` with ``(k + 1) % every == 0`` (D63)."""
         names = list(variables)
         if self.owner[simulator] == MASTER:
             block = self.local.block(simulator, names, binary=binary, every=every)
@@ -711,7 +740,7 @@ class ParallelExecution(ExecutionBase):
 
     # -- running ---------------------------------------------------------------
     def _start_run(self) -> None:
-        self._deferred = self._prefetch_failure = self._flushed_at = None
+        self._deferred = self._prefetch_failure = self._read_failure = self._flushed_at = None
         self.functions, self._prefetch = [], []
         for f, inputs, outputs, gated in self._attach():
             own = [_Prefetched(i) if not isinstance(i.source, SharedBlock) else i for i in inputs]
@@ -719,6 +748,9 @@ class ParallelExecution(ExecutionBase):
             self._prefetch.append((f, [i for i in own if isinstance(i, _Prefetched)]))
 
     def _observe(self, k: int, t: float) -> None:
+        if self._read_failure is not None:  # the observation fails here, between the steps, as in one process
+            failure, self._read_failure = self._read_failure, None
+            raise failure
         self._deferred = (k, t)  # run inside the next step, while the workers step (see _step)
 
     def _settle(self) -> None:
@@ -728,11 +760,29 @@ class ParallelExecution(ExecutionBase):
             super()._observe(k, t)
 
     def _recheck(self, t: float) -> None:
-        workers = [w for w in range(len(self.conns)) if self.processes[w].is_alive()]
-        for w in workers:
-            self._send(w, ("recheck",))
-        self.local.recheck_pointers(t)  # meanwhile
-        self._gather(workers, "checking the fixed pointers")
+        self._everyone(("recheck",), "checking the fixed pointers", lambda: self.local.recheck_pointers(t))
+
+    def _everyone(self, message: tuple, what: str, local=None) -> None:
+        """``message`` to every worker, ``local()`` meanwhile, then every answer; raise the first failure
+        in the global order (the workers' agents come before the master's). A worker that died is one."""
+        sent, failures = [], []
+        for w in range(len(self.conns)):
+            try:
+                self._send(w, message)
+                sent.append(w)
+            except WorkerError as err:
+                failures.append(err)
+        if local is not None:
+            try:
+                local()
+            except SimulationError as err:
+                failures.append(err)
+        try:
+            self._gather(sent, what)
+        except SimulationError as err:
+            failures.insert(0, err)
+        if failures:
+            raise failures[0]
 
     def _prefetch_inputs(self, k: int, t: float) -> None:
         """The function inputs of step ``k`` at ``t`` (s) from this process's own simulators, read now,
@@ -748,14 +798,14 @@ class ParallelExecution(ExecutionBase):
     def _read_ahead(self, k: int, t: float) -> None:
         """The own blocks the observers read at ``k`` steps, ``t`` (s), read now, while the workers step
         (they publish theirs at the end of their step): the observers, deferred into step ``k``, find
-        them read (a block is read once per version). A failure is left for the observer's own read,
-        which fails again where one process fails."""
-        for block, every in self._observed:
-            if k % every == 0:
-                try:
+        them read (a block is read once per version). A failure is kept: the observation at ``t``
+        fails with it once step ``k - 1`` is complete (:meth:`_observe`), where one process fails."""
+        try:
+            for block, every in self._observed:
+                if k % every == 0:
                     block.get(t)
-                except SimulationError:
-                    return
+        except SimulationError as err:
+            self._read_failure = err
 
     def _step(self, k: int) -> None:
         """Macro step ``k`` over every process (see the module docstring)."""
@@ -787,7 +837,9 @@ class ParallelExecution(ExecutionBase):
         self.clock.k = k + 1
 
     def _settle_last(self) -> None:
-        self._flush()  # first: a block published every N steps is read at a last step off that grid too
+        # first, every block published: one published every N steps is read at a last step off that grid too
+        self._everyone(("flush",), "publishing the last step")
+        self._flushed_at = self.clock.k
         self._settle()
 
     def _end_run(self, consistent: bool) -> None:
@@ -887,8 +939,12 @@ class ParallelExecution(ExecutionBase):
             return view
 
         for f in self.structure.functions:
+            if f.placed_in is not None:
+                raise StructureError(f"function {f.name}: its ports are in the shared memory {f.placed_in} of another "
+                                     "parallel execution; close that one first (one execution per structure at a time)")
             f.place(allocate)
-        self._placed = list(self.structure.functions)
+            f.placed_in = self.memory.name
+            self._placed.append(f)
 
         def at(c):  # the offset of a function connection's slice of its port
             return (self.structure.function(c.function).port(c.port).ctypes.data - self.data.ctypes.data) // 8 + c.offset
@@ -904,6 +960,7 @@ class ParallelExecution(ExecutionBase):
         """The placed functions' ports back into memory of their own (before the shared memory goes)."""
         for f in self._placed:
             f.place(np.zeros)
+            f.placed_in = None
         self._placed = []
         self.functions, self._prefetch = [], []
 

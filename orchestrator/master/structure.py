@@ -135,6 +135,19 @@ class SystemStructure:
             self._check_port(c.source, c.function, c.port, c.offset, len(c.source_variables), "inputs", simulators)
         for c in self.function_outputs:
             self._check_port(c.target, c.function, c.port, c.offset, len(c.target_variables), "outputs", simulators)
+        writers: dict[tuple[str, str], tuple] = {}  # an input has one source
+        for i, c in enumerate(self.connections):
+            self._one_writer(writers, c.target, c.target_variables, (i, f"the connection from {c.source}"))
+        for i, c in enumerate(self.function_outputs):
+            self._one_writer(writers, c.target, c.target_variables, (-1 - i, f"function {c.function}.{c.port}"))
+
+    @staticmethod
+    def _one_writer(writers: dict, simulator: str, variables, writer: tuple) -> None:
+        for variable in variables:
+            first = writers.setdefault((simulator, variable), writer)
+            if first != writer:
+                raise StructureError(f"{simulator}.{variable} is written by {first[1]} and by {writer[1]}; "
+                                     "connect each input to one source")
 
     def _check_port(self, simulator: str, function: str, port: str, offset: int, size: int, kind: str,
                     simulators: set) -> None:

@@ -335,6 +335,7 @@ class _Partition:
                 folders[path] = unpack(path)
             self.slaves[name] = Slave(name, descriptions[path], folders[path], log)
         self.publishers, self.inputs, self.incoming = [], [], {}
+        self._by_every: dict | None = None
         self.data = None
 
     def block(self, simulator: str, variables, binary: str | None = None, every: int = 1):
@@ -384,7 +385,7 @@ class _Partition:
             return binary_block(self.slaves[simulator], prefix, list(variables)) if simulator in self.slaves else None
 
         self.incoming = resolve_connections(self.structure, block, self.order, binary)
-        self.publishers, self.inputs = [], []
+        self.publishers, self.inputs, self._by_every = [], [], None
         for e in entries:
             if e.owner != owner:
                 continue
@@ -406,8 +407,18 @@ class _Partition:
 
     def publish(self, k: int, t: float, flush: bool = False) -> None:
         """Copy the published blocks at step ``k`` (all of them if ``flush``) into their slots."""
-        for publisher in self.publishers:
-            publisher(k, t, flush)
+        if self._by_every is None:
+            self._by_every = {}  # by period: the blocks not due at a step cost no call (most, at N = 16)
+            for publisher in self.publishers:
+                self._by_every.setdefault(publisher.every, []).append(publisher)
+        if flush:
+            for publisher in self.publishers:
+                publisher(k, t, True)
+            return
+        for every, publishers in self._by_every.items():
+            if k % every == 0:
+                for publisher in publishers:
+                    publisher(k, t)
 
     def recheck_pointers(self, t: float) -> None:
         """:meth:`~orchestrator.master.slave.Slave.recheck_pointers` of every simulator of this process."""

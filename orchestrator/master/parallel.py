@@ -862,10 +862,7 @@ class ParallelExecution(ExecutionBase):
         if self._flushed_at == self.clock.k:
             return
         try:
-            workers = [w for w in range(len(self.conns)) if self.processes[w].is_alive()]
-            for w in workers:
-                self._send(w, ("flush",))
-            self._gather(workers, "flush")
+            self._everyone(("flush",), "flush")  # every answer read, also after a failure
             self._flushed_at = self.clock.k
         except SimulationError as err:
             self.failure = str(err)

@@ -255,16 +255,32 @@ class _IntegerSource:
         return self.read(t)
 
 
+class _Periodic:
+    """Things done every ``every`` steps, grouped by period: a step touches only those due."""
+
+    def __init__(self):
+        self.groups: dict[int, list] = {}
+
+    def add(self, every: int, item) -> None:
+        self.groups.setdefault(every, []).append(item)
+
+    def all(self) -> list:
+        return [item for items in self.groups.values() for item in items]
+
+    def due(self, k: int):
+        """The items due after ``k`` steps (``k % every == 0``)."""
+        for every, items in self.groups.items():
+            if k % every == 0:
+                yield from items
+
+
 class _Publisher:
-    """Copies one block of an own simulator into its shared slot after a step."""
+    """Copies one block of an own simulator into its shared slot after a step (when it is due)."""
 
     def __init__(self, entry: Entry, source, data: np.ndarray, revision=None):
         self.views, self.source, self.revision, self.seen = entry.views(data), source, revision, None
-        self.every = entry.every
 
-    def __call__(self, k: int, t: float, flush: bool = False) -> None:
-        if k % self.every and not flush:
-            return
+    def __call__(self, k: int, t: float) -> None:
         if self.revision is not None:  # gated: read only when the counter moved (one process does the same)
             count = self.revision(t)
             if count == self.seen:
@@ -334,8 +350,7 @@ class _Partition:
             if path not in folders:
                 folders[path] = unpack(path)
             self.slaves[name] = Slave(name, descriptions[path], folders[path], log)
-        self.publishers, self.inputs, self.incoming = [], [], {}
-        self._by_every: dict | None = None
+        self.publishers, self.inputs, self.incoming = _Periodic(), [], {}
         self.data = None
 
     def block(self, simulator: str, variables, binary: str | None = None, every: int = 1):
@@ -385,7 +400,7 @@ class _Partition:
             return binary_block(self.slaves[simulator], prefix, list(variables)) if simulator in self.slaves else None
 
         self.incoming = resolve_connections(self.structure, block, self.order, binary)
-        self.publishers, self.inputs, self._by_every = [], [], None
+        self.publishers, self.inputs = _Periodic(), []
         for e in entries:
             if e.owner != owner:
                 continue
@@ -394,11 +409,11 @@ class _Partition:
                 self.inputs.append(_SetInput(e, data, block_of(slave, e.names, e.binary, e.views(data)[0])))
             elif e.kind == "Integer":
                 (name,) = e.names  # an Integer entry holds one variable (a revision counter)
-                self.publishers.append(_Publisher(e, _IntegerSource(slave.integer_reader(name)), data))
+                self.publishers.add(e.every, _Publisher(e, _IntegerSource(slave.integer_reader(name)), data))
             else:
                 gate = slave.integer_reader(e.gate) if e.gate else None
                 source = self.block(e.simulator, e.names, binary=e.binary, every=e.every)
-                self.publishers.append(_Publisher(e, source, data, gate))
+                self.publishers.add(e.every, _Publisher(e, source, data, gate))
 
     def step(self, method: str, k: int, t: float, h: float) -> None:
         for set_input in self.inputs:
@@ -406,19 +421,9 @@ class _Partition:
         step_simulators(method, self.order, self.incoming, self.slaves, t, h)
 
     def publish(self, k: int, t: float, flush: bool = False) -> None:
-        """Copy the published blocks at step ``k`` (all of them if ``flush``) into their slots."""
-        if self._by_every is None:
-            self._by_every = {}  # by period: the blocks not due at a step cost no call (most, at N = 16)
-            for publisher in self.publishers:
-                self._by_every.setdefault(publisher.every, []).append(publisher)
-        if flush:
-            for publisher in self.publishers:
-                publisher(k, t, True)
-            return
-        for every, publishers in self._by_every.items():
-            if k % every == 0:
-                for publisher in publishers:
-                    publisher(k, t)
+        """Copy the blocks due at step ``k`` (all of them if ``flush``) into their slots."""
+        for publisher in self.publishers.all() if flush else self.publishers.due(k):
+            publisher(k, t)
 
     def recheck_pointers(self, t: float) -> None:
         """:meth:`~orchestrator.master.slave.Slave.recheck_pointers` of every simulator of this process."""
@@ -608,7 +613,7 @@ class ParallelExecution(ExecutionBase):
         self.initialized = False
         self._deferred = None  # the observation (k, t) that the next step runs (see _step)
         self._prefetch: list = []  # (function, its _Prefetched inputs)
-        self._observed: list = []  # (block, every): own blocks the observers asked for, read ahead (_step)
+        self._observed = _Periodic()  # own blocks the observers asked for, read ahead (_step)
         self._placed: list = []  # the functions whose ports are in the shared memory
         self._flushed_at: int | None = None  # the step the workers last published everything at
         self.functions: list = []
@@ -722,7 +727,7 @@ class ParallelExecution(ExecutionBase):
         if self.owner[simulator] == MASTER:
             block = self.local.block(simulator, names, binary=binary, every=every)
             if self.initialized and self.memory is None:  # an observer's: read ahead, as a worker publishes it
-                self._observed.append((block, every))
+                self._observed.add(every, block)
             return block
         if not self.initialized:
             return _RemoteBlock(self, simulator, names)
@@ -812,9 +817,8 @@ class ParallelExecution(ExecutionBase):
         them read (a block is read once per version). A failure is kept: the observation at ``t``
         fails with it once step ``k - 1`` is complete (:meth:`_observe`), where one process fails."""
         try:
-            for block, every in self._observed:
-                if k % every == 0:
-                    block.get(t)
+            for block in self._observed.due(k):
+                block.get(t)
         except SimulationError as err:
             self._read_failure = err
 
@@ -848,9 +852,7 @@ class ParallelExecution(ExecutionBase):
         self.clock.k = k + 1
 
     def _settle_last(self) -> None:
-        # first, every block published: one published every N steps is read at a last step off that grid too
-        self._everyone(("flush",), "publishing the last step")
-        self._flushed_at = self.clock.k
+        self._publish_everything()  # first: a block published every N steps is read at a last step off its grid
         self._settle()
 
     def _end_run(self, consistent: bool) -> None:
@@ -858,14 +860,18 @@ class ParallelExecution(ExecutionBase):
             self._flush()  # every instance at the last completed step: the observers may read it
 
     def _flush(self) -> None:
-        """Publish every block at the last completed step (for the observers' last reads), once; never raises."""
-        if self._flushed_at == self.clock.k:
-            return
+        """:meth:`_publish_everything`, never raising (a failure is kept in :attr:`failure`)."""
         try:
-            self._everyone(("flush",), "flush")  # every answer read, also after a failure
-            self._flushed_at = self.clock.k
+            self._publish_everything()
         except SimulationError as err:
             self.failure = str(err)
+
+    def _publish_everything(self) -> None:
+        """Every worker publishes every block at the last completed step (for the observers' last reads),
+        once per step count."""
+        if self._flushed_at != self.clock.k:
+            self._everyone(("flush",), "publishing the last step")
+            self._flushed_at = self.clock.k
 
     def _finish_step(self, k: int) -> None:
         """Wait for every worker's answer to step ``k``; raise the first failure in the global order."""
@@ -888,11 +894,12 @@ class ParallelExecution(ExecutionBase):
             self._layout()
             entries = list(self.entries.values())
             offset = 0
-            for e in entries:
-                if e.port and e.kind == "input":
-                    e.flag_at, offset = offset, offset + 1
-                elif not e.port:
-                    e.offset, offset = offset, offset + e.size
+            for e in entries:  # a port entry's values are the function's (_place_functions); an input's flag is here
+                if e.port:
+                    e.flag_at = offset
+                else:
+                    e.offset = offset
+                offset += e.size
             functions = self.structure.functions
             ports = sum(size for f in functions for size in {**f.inputs, **f.outputs}.values())
             self.memory, self.data = _open_shared(offset + ports)

@@ -116,6 +116,87 @@ class UnitReal(Real):
         return element
 
 
+class _Family:
+    """What the elements of one vector port share (see :class:`_Element`)."""
+
+    __slots__ = ("name", "shape", "first", "units", "causality", "variability", "description", "labels", "array",
+                 "refresh")
+
+    def __init__(self, name, shape, first, units, causality, description, labels, array, refresh):
+        self.name, self.shape, self.first, self.units = name, shape, first, units
+        self.causality, self.variability = causality, _variability(causality)
+        self.description, self.labels, self.array, self.refresh = description, labels, array, refresh
+
+
+class _Element(UnitReal):
+    """One element of a vector port: the variable ``UnitReal(...)`` and ``Fmi2Slave.register_variable``
+    make, as one small object whose attributes are computed from its family and index when asked.
+
+    A controller has 2,633 variables. Built through pythonfmu's constructors each was some five
+    objects the garbage collector tracks (the variable, its attribute dicts, getter and setter), and
+    an instance took 37-47 ms while other instances were alive, four fifths of it in collections.
+    pythonfmu's ``Real`` keeps its attributes in name-mangled dicts its methods read (``to_xml``), so
+    those are properties here; tests/test_fmus_foundation.py compares every attribute with the
+    variable pythonfmu builds, so a pythonfmu that stores them otherwise fails there.
+    """
+
+    def __init__(self, family: _Family, index: int):
+        self._family, self._index = family, index
+
+    @property
+    def _ScalarVariable__attrs(self) -> dict:
+        f, i = self._family, self._index
+        return {"name": self.name, "valueReference": f.first + i,
+                "description": f"{f.description} ({f.labels[i]})" if f.labels else f.description,
+                "causality": f.causality, "variability": f.variability, "initial": None}
+
+    @property
+    def _Real__attrs(self) -> dict:
+        return {"start": self.start}
+
+    @property
+    def start(self):
+        return self.__dict__.get("_start")
+
+    @start.setter
+    def start(self, value):  # (Fmi2Slave.to_xml sets the start values of what needs one)
+        self._start = value
+
+    @property
+    def name(self) -> str:
+        f, i = self._family, self._index
+        if len(f.shape) <= 1:
+            return f"{f.name}[{i + 1}]"
+        return f"{f.name}[{','.join(str(j + 1) for j in np.unravel_index(i, f.shape))}]"
+
+    @property
+    def local_name(self) -> str:
+        return self.name.rpartition(".")[2]
+
+    @property
+    def value_reference(self) -> int:  # the family's position: read-only (pythonfmu sets it once, at registration)
+        return self._family.first + self._index
+
+    @property
+    def unit(self):
+        units = self._family.units
+        return units if units is None or isinstance(units, str) else units[self._index]
+
+    @property
+    def getter(self):
+        array, i, refresh = self._family.array, self._index, self._family.refresh
+        if refresh is None:
+            return lambda: float(array[i])
+        return lambda: (refresh(), float(array[i]))[1]
+
+    @property
+    def setter(self):
+        if self._family.causality == OUTPUT:
+            return None
+        array, i = self._family.array, self._index
+        return lambda v: array.__setitem__(i, v)
+
+
 def _variability(causality: Fmi2Causality) -> Fmi2Variability:
     return Fmi2Variability.fixed if causality == PARAMETER else Fmi2Variability.continuous
 
@@ -161,7 +242,6 @@ class PortMap:
         place (``a[:] = ...``).
         """
         values = np.asarray(values, dtype=float)
-        indices = [",".join(str(i + 1) for i in idx) for idx in np.ndindex(values.shape)] if values.ndim > 1 else None
         if out is None:
             array = values.ravel().copy()
         elif out.dtype == np.float64 and out.flags.c_contiguous and out.size == values.size:
@@ -171,23 +251,15 @@ class PortMap:
             raise ValueError(f"{name}: out must be {values.size} contiguous float64, got {out.size} "
                              f"{'contiguous' if out.flags.c_contiguous else 'strided'} {out.dtype}")
         n = array.size
-        unit_list = [units] * n if units is None or isinstance(units, str) else list(units)
-        first = len(self.slave.vars)
-        for i in range(n):
-            label = f" ({labels[i]})" if labels else ""
-            self.slave.register_variable(
-                UnitReal(
-                    f"{name}[{indices[i] if indices else i + 1}]",
-                    unit=unit_list[i],
-                    causality=causality,
-                    variability=_variability(causality),
-                    description=f"{description}{label}",
-                    getter=(lambda i=i: float(array[i])) if refresh is None
-                    else (lambda i=i: (refresh(), float(array[i]))[1]),
-                    setter=None if causality == OUTPUT else lambda v, i=i: array.__setitem__(i, v),
-                ),
-                nested=False,
-            )
+        if not (units is None or isinstance(units, str)) and len(units) != n:
+            raise ValueError(f"{name}: {len(units)} units for {n} values")
+        variables = self.slave.vars
+        first = len(variables)
+        family = _Family(name, values.shape, first, units if units is None or isinstance(units, str) else tuple(units),
+                         causality, description, tuple(labels) if labels else None, array, refresh)
+        # what Fmi2Slave.register_variable does for a variable that brings its getter and setter (its
+        # search for a setter among the slave's attributes finds none for an element name)
+        variables.update((first + i, _Element(family, i)) for i in range(n))
         self._blocks[first] = (list(range(first, first + n)), array, refresh, causality != OUTPUT)
         self._arrays[name] = array
         if causality == PARAMETER:

@@ -8,10 +8,12 @@ lozenge for N = 4), each starting 1 m from the leader's start towards its slot (
 4 m = 0.8 beta_0, inside the funnel, as the paper scenario), and a ring graph
 (``i -- i+1 mod N``). The time is the stepping loop only (``Outcome.wall_time``: the
 observers and the recorder included, instantiation, initialization and process start-up
-excluded); the median of ``--repeat`` runs. ``--json`` prints
-``{"runs": [{"agents": N, "workers": K, "steps": S, "wall_s": .., "us_per_agent_step": ..}, ...]}``
-(and, for ``K > 1``, ``ratio_paired``: the median of each run's time over the one-process run just
-before it) with ``load_average`` and ``cores_available``: how many cores the largest K busy processes got
+excluded); the median of ``--repeat`` runs. ``run_s`` is the whole run (``run_scenario``: the
+FMUs loaded and instantiated, the workers started, the stepping, the results written), and ``start_s``
+what it spends before the first step and after the last, ``run_s - wall_s``. ``--json`` prints
+``{"runs": [{"agents": N, "workers": K, "steps": S, "wall_s": .., "us_per_agent_step": .., "run_s": ..,
+"start_s": ..}, ...]}`` (and, for ``K > 1``, ``ratio_paired``: the median of each run's time over the
+one-process run just before it) with ``load_average`` and ``cores_available``: how many cores the largest K busy processes got
 at once, before and after the runs (:func:`cores_available`; 2.0 on two free cores; this VM
 gave 1.5-2.0 within minutes), since a speed-up can only be read against it.
 """
@@ -62,29 +64,34 @@ def ring_scenario(agents: int, stop_time: float, workers: int = 1, algorithm: st
     return parse_scenario(raw, PAPER)
 
 
-def stepping_time(agents: int, workers: int, stop_time: float) -> tuple[float, int]:
-    """Wall time (s) of one run's stepping loop and its step count."""
+def stepping_time(agents: int, workers: int, stop_time: float) -> tuple[float, int, float]:
+    """Wall time (s) of one run's stepping loop, its step count, and the wall time of the whole run (s)."""
+    scenario = ring_scenario(agents, stop_time, workers)
     with tempfile.TemporaryDirectory(prefix="auh_bench_scale_") as out:
-        result = run_scenario(ring_scenario(agents, stop_time, workers), out)
+        wall0 = time.perf_counter()
+        result = run_scenario(scenario, out)
+        whole = time.perf_counter() - wall0
     if not result.complete:
         raise SystemExit(f"bench_scale: N = {agents}, K = {workers} failed: {result.outcome.error}")
-    return result.outcome.wall_time, result.outcome.steps
+    return result.outcome.wall_time, result.outcome.steps, whole
 
 
 def measure(agents: int, workers: list[int], stop_time: float, repeat: int) -> list[dict]:
     """Median stepping-loop wall time of ``repeat`` runs per worker count. The worker counts take
     turns (K = 1, 2, 1, 2, ...), so a load that drifts on the shared machine hits all of them alike."""
-    walls = {k: [] for k in workers}
+    walls, wholes = {k: [] for k in workers}, {k: [] for k in workers}
     steps = 0
     for _ in range(repeat):
         for k in workers:
-            wall, steps = stepping_time(agents, k, stop_time)
+            wall, steps, whole = stepping_time(agents, k, stop_time)
             walls[k].append(wall)
+            wholes[k].append(whole)
     runs = []
     for k in workers:
         wall = statistics.median(walls[k])
         runs.append({"agents": agents, "workers": k, "steps": steps, "wall_s": wall,
-                     "us_per_agent_step": 1e6 * wall / (steps * agents), "wall_s_all": walls[k]})
+                     "us_per_agent_step": 1e6 * wall / (steps * agents), "run_s": statistics.median(wholes[k]),
+                     "start_s": statistics.median(b - a for a, b in zip(walls[k], wholes[k])), "wall_s_all": walls[k]})
         if k != 1 and 1 in walls:  # each run against the one-process run just before it: a slow phase
             # of this VM that spans both cancels (the ratio of the medians can pair runs minutes apart)
             runs[-1]["ratio_paired"] = statistics.median(b / a for a, b in zip(walls[1], walls[k]))
@@ -148,7 +155,8 @@ def main(argv=None) -> int:
             if not args.json:
                 paired = f"  {r['ratio_paired']:.3f} of 1 process (paired)" if "ratio_paired" in r else ""
                 print(f"N = {n:3d}  K = {r['workers']}  {r['steps']} steps  {r['wall_s']:8.3f} s  "
-                      f"{r['us_per_agent_step']:7.1f} us per AUH-step{paired}", flush=True)
+                      f"{r['us_per_agent_step']:7.1f} us per AUH-step  (whole run {r['run_s']:.2f} s, "
+                      f"{r['start_s']:.2f} s of it outside the stepping){paired}", flush=True)
     if capacity:
         capacity.append(cores_available(parallel))
     if args.json:

@@ -1,12 +1,18 @@
 """The plant and leader FMUs: behaviour, bad input, diagnostics (compliance: test_compliance.py)."""
 
 import math
+import xml.etree.ElementTree as ET
 import zipfile
 
 import numpy as np
 import pytest
 from fmpy.fmi1 import FMICallException
 from numpy.testing import assert_allclose
+from pythonfmu import Fmi2Slave
+from pythonfmu.enums import Fmi2Variability
+from pythonfmu.variables import Integer, Real
+
+from auh_formation.fmi_ports import DOF_NAMES, INPUT, OUTPUT, PARAMETER, POSE_UNITS, PortMap, UnitReal
 
 from auh_formation.plant import PlantModel
 from auh_formation.trajectories import paper_orbit
@@ -164,3 +170,50 @@ def test_outputs_are_valid_in_initialization_mode(instance, name, parameter, val
     inst.fmu.exitInitializationMode()
     inst.initialized = True
     assert inst.get(output) == pytest.approx(expected)
+
+
+class _Host(Fmi2Slave):
+    def do_step(self, current_time, step_size):
+        return True
+
+
+@pytest.mark.parametrize("shape, causality, units, labels", [
+    ((6,), INPUT, POSE_UNITS, DOF_NAMES),
+    ((2, 3), OUTPUT, None, None),
+    ((4,), PARAMETER, "kg", None),
+])
+def test_vector_port_elements_are_the_variables_pythonfmu_builds(shape, causality, units, labels):
+    """PortMap.vector builds its elements without pythonfmu's constructors (speed): each must be the
+    variable UnitReal(...) and Fmi2Slave.register_variable make, down to every attribute and the XML."""
+    host = _Host(instance_name="host")
+    host.register_variable(Integer("before", causality=OUTPUT, variability=Fmi2Variability.discrete), nested=False)
+    ports = PortMap(host)
+    values = np.arange(1.0, 1.0 + np.prod(shape)).reshape(shape)
+    array = ports.vector("v", values, causality, units, "a port", labels)
+    reference = _Host(instance_name="reference")
+    reference.register_variable(Integer("before", causality=OUTPUT, variability=Fmi2Variability.discrete), nested=False)
+    names = [f"v[{i + 1}]" for i in range(values.size)] if len(shape) == 1 else \
+        [f"v[{i + 1},{j + 1}]" for i in range(shape[0]) for j in range(shape[1])]
+    unit_list = [units] * values.size if units is None or isinstance(units, str) else list(units)
+    for i, name in enumerate(names):
+        reference.register_variable(UnitReal(
+            name, unit=unit_list[i], causality=causality,
+            variability=Fmi2Variability.fixed if causality == PARAMETER else Fmi2Variability.continuous,
+            description="a port" + (f" ({labels[i]})" if labels else ""),
+            getter=lambda i=i: float(array[i]),
+            setter=None if causality == OUTPUT else (lambda v, i=i: array.__setitem__(i, v))), nested=False)
+    assert list(host.vars) == list(reference.vars) == list(range(1 + values.size))
+    reference.guid = host.guid
+    assert ET.tostring(host.to_xml()) == ET.tostring(reference.to_xml())  # (start values applied)
+    for vr in range(1, 1 + values.size):
+        ours, theirs = host.vars[vr], reference.vars[vr]
+        assert isinstance(ours, Real)
+        assert ET.tostring(ours.to_xml()) == ET.tostring(theirs.to_xml())
+        for attribute in ("_ScalarVariable__attrs", "_Real__attrs", "name", "local_name", "value_reference",
+                          "description", "causality", "variability", "initial", "start", "unit"):
+            assert getattr(ours, attribute) == getattr(theirs, attribute), attribute
+        assert ours.getter() == array[vr - 1] == vr
+        assert (ours.setter is None) == (causality == OUTPUT)
+        if ours.setter is not None:
+            ours.setter(-2.5)
+            assert array[vr - 1] == -2.5

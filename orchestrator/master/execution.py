@@ -17,6 +17,7 @@ says how far the run got. Leaving the ``with`` block frees every instance.
 
 from __future__ import annotations
 
+import gc
 import os
 import time as wallclock
 from collections.abc import Callable
@@ -82,12 +83,31 @@ def temporary_environment(values: dict[str, str]):
                 os.environ[key] = value
 
 
+def instantiate(slaves, t0: float) -> None:
+    """Instantiate every slave and set up its experiment at ``t0`` (s), with the garbage collector
+    paused meanwhile.
+
+    An instance registers its variables as Python objects (a 200-node controller 2,633), and the
+    collector's full passes over everything alive grow with each instance: at N = 64 six of them took
+    0.56 s of the start (docs/benchmarks.md, tenth pass). Paused, they run once, afterwards.
+    """
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        for slave in slaves:
+            slave.instantiate()
+            slave.setup(t0)
+    finally:
+        if enabled:
+            gc.enable()
+
+
 class ExecutionBase:
     """The life cycle both executions share: ``open()`` on entering the ``with`` block (closing
     again if it fails), ``close()`` on leaving it, and the observers.
 
     Inside the block this process's BLAS runs on one thread (``threadpoolctl``): the master's
-    products are small (``A @ X`` of the weight exchange is N x N times N x 6q), and OpenBLAS's
+    products are small (the controllers' own, the consensus error's norms), and OpenBLAS's
     own threads would otherwise spin on the cores the FMUs, or the parallel workers, step on
     (measured: N = 64 on 2 workers 1.13x of one process with them, 0.62x without).
     """
@@ -234,9 +254,7 @@ class Execution(ExecutionBase):
         propagated, before any instance leaves it; it may raise to refuse the system.
         """
         t0 = self.start_time
-        for slave in self.slaves.values():
-            slave.instantiate()
-            slave.setup(t0)
+        instantiate(self.slaves.values(), t0)
         for s in self.structure.simulators:
             if s.initial_values:
                 self.slaves[s.name].set_parameters(dict(s.initial_values), t0)

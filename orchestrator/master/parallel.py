@@ -74,7 +74,7 @@ import numpy as np
 
 from .algorithm import (FixedStepAlgorithm, binary_block, block_of, calculate_functions, propagate,
                         resolve_connections, resolve_functions, step_simulators)
-from .execution import (SINGLE_THREADED_BLAS, ExecutionBase, read_descriptions, resolve_descriptions,
+from .execution import (SINGLE_THREADED_BLAS, ExecutionBase, instantiate, read_descriptions, resolve_descriptions,
                         temporary_environment)
 from .slave import BinaryBlock, SimulationError, Slave, exit_skipping_library_teardown, unpack
 from .structure import StructureError, SystemStructure
@@ -361,9 +361,7 @@ class _Partition:
     def enter_initialization(self, t0: float, wanted: list[tuple[str, tuple]]) -> dict:
         """Instantiate, set the initial values, enter Initialization Mode; the values of ``wanted``
         own blocks (read by other processes during propagation, so before it)."""
-        for slave in self.slaves.values():
-            slave.instantiate()
-            slave.setup(t0)
+        instantiate(self.slaves.values(), t0)
         for name in self.order:
             values = self.structure.simulator(name).initial_values
             if values:

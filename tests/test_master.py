@@ -17,7 +17,8 @@ from conftest import ROOT
 from orchestrator.cli import main
 from orchestrator.formation.direct import defaults
 from orchestrator.formation.network import NetworkExchange
-from orchestrator.master.functions import AdjacencySum, LinearTransformation, Sum, VectorSum
+from orchestrator.master import functions
+from orchestrator.master.functions import AdjacencySum, LinearTransformation, NeighbourSums, Sum, VectorSum
 from orchestrator.master.osp import MD_NS, NS, OspError, read_osp
 from orchestrator.master.recorder import format_reals, read_table
 from orchestrator.outputs.export import export_scenario
@@ -91,6 +92,61 @@ def test_adjacency_sum_equals_the_neighbour_sums_and_reports_only_affected_recei
     assert f.calculate(0.0, {"in[0]"}) == {"out[1]"}
     assert f.calculate(0.0, {"in[1]"}) == {"out[0]", "out[2]"}
     assert f.calculate(0.0, set()) == ()
+
+
+def _graph(kind: str, n: int, rng) -> np.ndarray:
+    A = np.zeros((n, n))
+    if kind == "ring":
+        for i in range(n):
+            A[i, (i + 1) % n] = A[i, (i - 1) % n] = 1.0
+    elif kind == "complete":
+        A = 1.0 - np.eye(n)
+    elif kind == "star":
+        A[0, 1:] = A[1:, 0] = 1.0
+    else:  # weighted, directed, with an isolated receiver
+        A = (rng.random((n, n)) < 0.4) * rng.uniform(0.1, 3.0, (n, n))
+        np.fill_diagonal(A, 0.0)
+        A[n // 2] = 0.0
+    return A
+
+
+@pytest.mark.parametrize("kernel", [True, False], ids=["kernel", "public-product"])
+@pytest.mark.parametrize("kind, n", [("ring", 4), ("ring", 64), ("complete", 16), ("star", 9), ("weighted", 12)])
+def test_neighbour_sums_are_each_rows_ordered_sum_whatever_rows_come_with_it(monkeypatch, kernel, kind, n):
+    """Each row is sum_k a_ik X[k] term by term in ascending k: with unit weights every term is exact and
+    the sums equal a left-to-right loop bit for bit; weighted, within rounding (a platform whose compiler
+    fuses a * x + y rounds once less). A row's value never depends on the other rows (a parallel run
+    computes any subset), and every row and the public product give the same bits."""
+    if not kernel:
+        monkeypatch.setattr(functions, "_csr_matvecs", None)
+    rng = np.random.default_rng(n)
+    A = _graph(kind, n, rng)
+    X = rng.normal(size=(n, 50)) * rng.uniform(0.1, 1e3, (n, 1))
+    sums = NeighbourSums(A)
+    Y = sums(X)
+    loop = np.zeros_like(X)
+    for i in range(n):
+        for k in np.flatnonzero(A[i]):
+            loop[i] = loop[i] + A[i, k] * X[k]
+    if kind == "weighted":
+        assert_allclose(Y, loop, rtol=1e-14, atol=0)
+    else:
+        assert_array_equal(Y, loop)
+    assert_array_equal(Y, sums.matrix @ X)
+    out = np.full_like(X, np.nan)
+    assert sums(X, out=out) is out
+    assert_array_equal(out, Y)
+    for i in range(n):
+        assert_array_equal(sums.row(i, X), Y[i])
+    assert_array_equal(NeighbourSums(A[n // 3:])(X), Y[n // 3:])  # a block of rows alone
+    assert_array_equal(Y[np.flatnonzero(~A.any(axis=1))], 0.0)
+
+
+def test_neighbour_sums_cost_the_edges_not_the_square():
+    """The product visits each edge once: a sparse matrix of the graph, not N x N (the dense product
+    of a 256-AUH ring took 4.1 ms against 0.27 ms, docs/benchmarks.md)."""
+    sums = NeighbourSums(_graph("ring", 256, None))
+    assert sums.matrix.nnz == 512 and sums.matrix.format == "csr"
 
 
 def _bump(memory):

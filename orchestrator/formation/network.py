@@ -18,7 +18,8 @@ in the scenario (docs/scenarios.md) describes a non-ideal acoustic network:
 
 A receiver keeps, per neighbour, the last weights it received and its neighbour sum is
 ``sum_k a_ik W_last_ik``. With no ``[network]`` table the network is ideal and
-:class:`Channel` computes ``A @ W`` itself, bit for bit the master's exchange.
+:class:`Channel` computes ``A @ W`` itself with the master's
+:class:`~orchestrator.master.functions.NeighbourSums`, bit for bit the master's exchange.
 
 The graph's adjacency ``a_ik > 0`` means AUH ``i`` receives from AUH ``k``; an edge of
 this module is written ``[sender, receiver]``. In an undirected graph an edge (a link,
@@ -35,7 +36,7 @@ import numpy as np
 
 from auh_formation.files import atomic_write_text
 
-from ..master.functions import Function
+from ..master.functions import Function, NeighbourSums
 from .scenario import ScenarioError, _Table
 
 #: Tolerance (in exchange periods) for a delay to be a whole number of exchange periods.
@@ -304,7 +305,8 @@ class Channel:
         # holds the same, so one (n, values) array serves as every last[r]
         self.held = W0.copy()
         self.last = np.broadcast_to(self.held, (n, *W0.shape)) if spec is None else np.repeat(W0[None], n, axis=0)
-        self.W_sum = self.A @ W0
+        self.sums = NeighbourSums(self.A)
+        self.W_sum = self.sums(W0)
         self.broadcasts = np.zeros(n, dtype=np.int64)
         self.delivered = np.zeros(n, dtype=np.int64)
         self.lost = np.zeros(n, dtype=np.int64)
@@ -359,7 +361,7 @@ class Channel:
                 self.held[sent] = W[sent]
             else:
                 return []
-            self.W_sum = self.A @ self.held  # bit for bit the master's A @ W
+            self.sums(self.held, out=self.W_sum)  # bit for bit the master's AdjacencySum
             return sorted({int(r) for s in np.flatnonzero(sent) for r in np.flatnonzero(self.A[:, s])})
         now = self.exchange_index(t)
         changed = set()
@@ -383,7 +385,7 @@ class Channel:
         return changed
 
     def _sums(self, receivers) -> np.ndarray:
-        return np.array([self.A[r] @ self.last[r] for r in receivers]).reshape(-1, self.values)
+        return np.array([self.sums.row(r, self.last[r]) for r in receivers]).reshape(-1, self.values)
 
     def counters(self, names: list[str]) -> dict:
         """Per AUH ``broadcasts``, ``delivered``, ``lost``, ``values_sent`` and their totals (JSON-safe)."""

@@ -17,6 +17,12 @@ from __future__ import annotations
 from collections.abc import Collection
 
 import numpy as np
+import scipy.sparse
+
+try:  # the kernel of scipy's CSR-times-dense product, which writes into a given array
+    from scipy.sparse._sparsetools import csr_matvecs as _csr_matvecs
+except ImportError:  # (private: a scipy without it takes the public product and one copy)
+    _csr_matvecs = None
 
 
 class Function:
@@ -134,12 +140,58 @@ class Sum(VectorSum):
         super().__init__(name, input_count, 1)
 
 
+class NeighbourSums:
+    """``Y[i] = sum_k a_ik X[k]`` over the neighbours ``k`` of each row ``i`` of a weighted adjacency.
+
+    Each row is summed over its non-zero ``a_ik`` in ascending ``k``, starting from zero and adding
+    ``a_ik X[k]`` term by term (scipy's CSR product), so the cost is the edges', ``nnz x values``,
+    not ``N^2 x values`` as a dense product's, and a row's rounding depends on that row alone: the
+    same whichever rows are computed together, in any process. With unit weights every term is
+    exact and each sum is the plain left-to-right sum of the neighbours' rows (docs/deviations.md D65).
+
+    Parameters
+    ----------
+    adjacency : (M, N) array_like
+        ``a_ik != 0`` if row ``i`` sums row ``k`` of ``X``; usually square (N receivers), or a block of
+        its rows.
+    """
+
+    def __init__(self, adjacency):
+        self.matrix = m = scipy.sparse.csr_array(np.asarray(adjacency, dtype=float))
+        m.sort_indices()
+        self._csr = (m.shape[0], m.indptr, m.indices, m.data)
+        # each row as a one-row CSR matrix of its own (for Channel's per-receiver sums)
+        self._rows = [(1, np.array([0, end - begin], dtype=m.indptr.dtype), m.indices[begin:end], m.data[begin:end])
+                      for begin, end in zip(m.indptr[:-1], m.indptr[1:])]
+
+    def __call__(self, X: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """The sums of every row over ``X`` (shape ``(N, values)``), into ``out`` (shape ``(M, values)``) if given."""
+        out = np.empty((self._csr[0], X.shape[1])) if out is None else out
+        return _product(self._csr, self.matrix, X, out)
+
+    def row(self, i: int, X: np.ndarray) -> np.ndarray:
+        """The sum of row ``i`` over ``X`` (shape ``(N, values)``), as :meth:`__call__` computes it."""
+        return _product(self._rows[i], self.matrix[[i]], X, np.empty((1, X.shape[1])))[0]
+
+
+def _product(csr: tuple, matrix, X: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """``out = matrix @ X`` for ``csr = (rows, indptr, indices, data)`` of ``matrix``: scipy's kernel
+    straight into ``out``, or (without it) scipy's product and one copy, the same arithmetic."""
+    if _csr_matvecs is None or not (X.dtype == out.dtype == np.float64 and X.flags.c_contiguous and out.flags.c_contiguous):
+        out[...] = matrix @ X
+    else:
+        out.fill(0.0)  # the kernel adds into out
+        rows, indptr, indices, data = csr
+        _csr_matvecs(rows, X.shape[0], X.shape[1], indptr, indices, data, X.reshape(-1), out.reshape(-1))
+    return out
+
+
 class AdjacencySum(Function):
     """Neighbour sums over a weighted graph: ``out[i] = sum_k a_ik in[k]`` (a consensus sum).
 
-    One matrix product for all receivers; after it only the receivers of a changed input
-    (``a_ik != 0``) are reported as changed. The input ports are the rows of one matrix
-    ``X`` and the output ports the rows of ``Y = A X``, so no values are copied between them.
+    One sparse product for all receivers (:class:`NeighbourSums`); after it only the receivers of a
+    changed input (``a_ik != 0``) are reported as changed. The input ports are the rows of one
+    matrix ``X`` and the output ports the rows of ``Y = A X``, so no values are copied between them.
 
     Parameters
     ----------
@@ -154,7 +206,7 @@ class AdjacencySum(Function):
         n = len(A)
         super().__init__(name, {f"in[{k}]": dimension for k in range(n)}, {f"out[{i}]": dimension for i in range(n)},
                          period)
-        self.adjacency = A
+        self.adjacency, self.sums = A, NeighbourSums(A)
         self.X = self._rows("X", list(self.inputs))
         self.Y = self._rows("Y", list(self.outputs))
         self._receivers = {f"in[{k}]": tuple(f"out[{i}]" for i in np.flatnonzero(A[:, k])) for k in range(n)}
@@ -162,7 +214,7 @@ class AdjacencySum(Function):
     def calculate(self, t, changed=None):
         if changed is not None and not changed:
             return ()
-        np.matmul(self.adjacency, self.X, out=self.Y)
+        self.sums(self.X, out=self.Y)
         if changed is None:
             return None
         return {port for name in changed for port in self._receivers[name]}

@@ -204,7 +204,10 @@ def test_vector_port_elements_are_the_variables_pythonfmu_builds(shape, causalit
             setter=None if causality == OUTPUT else (lambda v, i=i: array.__setitem__(i, v))), nested=False)
     assert list(host.vars) == list(reference.vars) == list(range(1 + values.size))
     reference.guid = host.guid
-    assert ET.tostring(host.to_xml()) == ET.tostring(reference.to_xml())  # (start values applied)
+    xml = [host.to_xml(), reference.to_xml()]  # (start values applied)
+    for root in xml:
+        root.attrib.pop("generationDateAndTime")  # (to the second: two calls may fall on either side of one)
+    assert ET.tostring(xml[0]) == ET.tostring(xml[1])
     for vr in range(1, 1 + values.size):
         ours, theirs = host.vars[vr], reference.vars[vr]
         assert isinstance(ours, Real)

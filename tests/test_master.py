@@ -142,6 +142,29 @@ def test_neighbour_sums_are_each_rows_ordered_sum_whatever_rows_come_with_it(mon
     assert_array_equal(Y[np.flatnonzero(~A.any(axis=1))], 0.0)
 
 
+@pytest.mark.parametrize("X_shape, out_shape, message", [
+    ((3, 5), None, r"X must have shape \(4, values\), got \(3, 5\)"),
+    ((4,), None, r"X must have shape \(4, values\)"),
+    ((4, 5), (4, 4), r"out must have shape \(4, 5\), got \(4, 4\)"),
+    ((4, 5), (3, 5), r"out must have shape \(4, 5\)"),
+])
+def test_neighbour_sums_refuse_shapes_that_do_not_fit(X_shape, out_shape, message):
+    """scipy's kernel reads and writes by the sizes it is given: a wrong shape must be an error before it."""
+    sums = NeighbourSums(_graph("ring", 4, None))
+    X, out = np.ones((4, 5)), np.zeros((4, 5))
+    sums(X, out=out)  # arrays that fit, checked once and remembered: the next ones are checked again
+    with pytest.raises(ValueError, match=message):
+        sums(np.ones(X_shape), out=None if out_shape is None else np.zeros(out_shape))
+
+
+def test_neighbour_sums_into_their_own_input_are_right():
+    """``out`` overlapping ``X`` takes the product that reads X whole before writing."""
+    A = _graph("ring", 6, None)
+    X = np.random.default_rng(7).normal(size=(6, 8))
+    expected = NeighbourSums(A)(X)
+    assert_array_equal(NeighbourSums(A)(X, out=X), expected)
+
+
 def test_neighbour_sums_cost_the_edges_not_the_square():
     """The product visits each edge once: a sparse matrix of the graph, not N x N (the dense product
     of a 256-AUH ring took 4.1 ms against 0.27 ms, docs/benchmarks.md)."""

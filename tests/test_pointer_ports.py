@@ -500,3 +500,29 @@ def test_an_outputs_binary_block_is_shared_by_its_readers_and_an_inputs_is_not(f
         assert slave.binary("eta", eta).values is not None  # an input: its own buffer
     finally:
         slave.close()
+
+
+@pytest.mark.fmu
+def test_instances_of_one_fmu_share_the_prototyped_library_and_step_apart(fmus):
+    """The second instance takes the first one's prototyped FMI functions (fmpy would prototype them per
+    instance): the same CDLL with its argument types, and yet two components that step on their own."""
+    first, second = controller(fmus, "first"), controller(fmus, "second")
+    try:
+        assert first.fmu.dll is second.fmu.dll
+        assert first.fmu._functions["fmi2DoStep"] is second.fmu._functions["fmi2DoStep"]
+        assert second.do_step_raw.argtypes is not None and second.do_step_raw.restype is not None
+        assert first.component != second.component
+        tau = [f"tau[{i}]" for i in range(1, 7)]
+        for k in range(3):
+            first.do_step(k * H, H)
+        second.do_step(0.0, H)
+        assert first.get("broadcasts", 3 * H) == 4 and second.get("broadcasts", H) == 2
+        fresh = controller(fmus, "fresh")
+        try:
+            fresh.do_step(0.0, H)
+            assert_array_equal(second.block(tau).get(H), fresh.block(tau).get(H))
+        finally:
+            fresh.close()
+    finally:
+        first.close()
+        second.close()

@@ -31,7 +31,7 @@ TABLES = ("scenario", "simulation", "fmus", "leader", "plant", "controller", "le
 
 #: Bounds of the sizes (inclusive), checked before anything is built (docs/scenarios.md).
 MAX_CONTROLLER_NODES = 2000  # RBF nodes per sub-network: 12 FMU ports per node, built into the controller
-MAX_AGENTS = 64  # follower AUHs: two FMU instances each, all in this process
+MAX_AGENTS = 256  # follower AUHs: two FMU instances each (N = 256: a start of some 8 s, 0.42 GB, D28)
 MAX_STEPS = 100_000_000  # macro steps of one run (e.g. 1e5 s at 1 ms)
 #: Characters of a name that becomes part of a path (scenario name: the run folder).
 NAME_PATTERN = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*")

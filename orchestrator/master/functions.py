@@ -14,6 +14,7 @@ The OSP-IS functions are here with libcosim's port names: :class:`LinearTransfor
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Collection
 
 import numpy as np
@@ -160,30 +161,55 @@ class NeighbourSums:
         self.matrix = m = scipy.sparse.csr_array(np.asarray(adjacency, dtype=float))
         m.sort_indices()
         self._csr = (m.shape[0], m.indptr, m.indices, m.data)
+        self._checked = None  # (X, out, whether the kernel fits them) of the last call
         # each row as a one-row CSR matrix of its own (for Channel's per-receiver sums)
         self._rows = [(1, np.array([0, end - begin], dtype=m.indptr.dtype), m.indices[begin:end], m.data[begin:end])
                       for begin, end in zip(m.indptr[:-1], m.indptr[1:])]
 
     def __call__(self, X: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """The sums of every row over ``X`` (shape ``(N, values)``), into ``out`` (shape ``(M, values)``) if given."""
-        out = np.empty((self._csr[0], X.shape[1])) if out is None else out
-        return _product(self._csr, self.matrix, X, out)
+        if out is None:
+            out = np.empty((self.matrix.shape[0], _width(X, self.matrix.shape[1])))
+        if self._checked is None or self._checked[0]() is not X or self._checked[1]() is not out:
+            # a function calls with the same two arrays every step: they are checked once (held weakly,
+            # so that memory they view, e.g. a parallel run's shared memory, can go)
+            self._checked = (weakref.ref(X), weakref.ref(out), _kernel_fits(X, out, self.matrix.shape))
+        if not self._checked[2]:
+            out[...] = self.matrix @ X
+            return out
+        rows, indptr, indices, data = self._csr
+        out.fill(0.0)  # the kernel adds into out
+        _csr_matvecs(rows, X.shape[0], X.shape[1], indptr, indices, data, X.reshape(-1), out.reshape(-1))
+        return out
 
     def row(self, i: int, X: np.ndarray) -> np.ndarray:
         """The sum of row ``i`` over ``X`` (shape ``(N, values)``), as :meth:`__call__` computes it."""
-        return _product(self._rows[i], self.matrix[[i]], X, np.empty((1, X.shape[1])))[0]
+        out = np.empty((1, _width(X, self.matrix.shape[1])))
+        if not _kernel_fits(X, out, (1, self.matrix.shape[1])):
+            return (self.matrix[[i]] @ X)[0]
+        _, indptr, indices, data = self._rows[i]
+        out.fill(0.0)
+        _csr_matvecs(1, X.shape[0], X.shape[1], indptr, indices, data, X.reshape(-1), out.reshape(-1))
+        return out[0]
 
 
-def _product(csr: tuple, matrix, X: np.ndarray, out: np.ndarray) -> np.ndarray:
-    """``out = matrix @ X`` for ``csr = (rows, indptr, indices, data)`` of ``matrix``: scipy's kernel
-    straight into ``out``, or (without it) scipy's product and one copy, the same arithmetic."""
-    if _csr_matvecs is None or not (X.dtype == out.dtype == np.float64 and X.flags.c_contiguous and out.flags.c_contiguous):
-        out[...] = matrix @ X
-    else:
-        out.fill(0.0)  # the kernel adds into out
-        rows, indptr, indices, data = csr
-        _csr_matvecs(rows, X.shape[0], X.shape[1], indptr, indices, data, X.reshape(-1), out.reshape(-1))
-    return out
+def _width(X: np.ndarray, rows: int) -> int:
+    """The values per row of ``X``, which must have ``rows`` rows."""
+    if X.ndim != 2 or X.shape[0] != rows:
+        raise ValueError(f"neighbour sums: X must have shape ({rows}, values), got {X.shape}")
+    return X.shape[1]
+
+
+def _kernel_fits(X: np.ndarray, out: np.ndarray, shape: tuple[int, int]) -> bool:
+    """Whether scipy's kernel can write the product of a ``shape`` matrix and ``X`` into ``out``: raise
+    for shapes that do not fit (the kernel reads and writes by the sizes it is given); False where the
+    kernel is missing, the arrays are not contiguous float64, or ``out`` overlaps ``X`` (scipy's public
+    product then, the same arithmetic, and one copy)."""
+    values = _width(X, shape[1])
+    if out.shape != (shape[0], values):
+        raise ValueError(f"neighbour sums: out must have shape {(shape[0], values)}, got {out.shape}")
+    return (_csr_matvecs is not None and X.dtype == out.dtype == np.float64 and X.flags.c_contiguous
+            and out.flags.c_contiguous and not np.may_share_memory(X, out))
 
 
 class AdjacencySum(Function):

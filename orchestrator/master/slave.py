@@ -177,6 +177,30 @@ class RealBlock:
             slave.fail(f"fmi2SetReal({self.names[0]}..{self.names[-1]})", status, t)
 
 
+class FMU2SlaveSharedPrototypes(FMU2Slave):
+    """fmpy's ``FMU2Slave`` whose FMI functions are prototyped once per shared library and process.
+
+    fmpy gives every instance its own ``CDLL`` of the library and prototypes its 40-odd FMI functions
+    anew through ``inspect.signature``: 3.5 ms an instance, 1.8 s for a formation of 256 AUHs. The
+    library is the same loaded image for every instance of an FMU (and stays loaded, :meth:`Slave.close`),
+    so the later instances take the first one's ``CDLL`` and its prototyped functions. Should fmpy
+    rename the method, every instance prototypes its own again, as before. (The class name must start
+    with ``FMU2``: fmpy picks the functions to load by it.)
+    """
+
+    _prototyped: dict[str, tuple] = {}  # library path -> (CDLL, the prototyped functions)
+
+    def _loadFunctions(self) -> None:
+        path = self.dll._name
+        first = FMU2SlaveSharedPrototypes._prototyped.get(path)
+        if first is not None and first[0]._handle == self.dll._handle:  # the same loaded image
+            self.dll, functions = first
+            self._functions = dict(functions)
+        else:  # the first instance, or a library loaded anew at that path (the old one unloaded)
+            super()._loadFunctions()
+            FMU2SlaveSharedPrototypes._prototyped[path] = (self.dll, self._functions)
+
+
 class Slave:
     """An instantiated FMU; keeps its last log messages for error reports."""
 
@@ -186,7 +210,7 @@ class Slave:
         self.messages = collections.deque(maxlen=20)
         self._log = log
         try:
-            self.fmu = FMU2Slave(
+            self.fmu = FMU2SlaveSharedPrototypes(
                 guid=model_description.guid,
                 unzipDirectory=unzip_dir,
                 modelIdentifier=model_description.coSimulation.modelIdentifier,

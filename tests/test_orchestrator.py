@@ -1,6 +1,7 @@
 """The master end to end: the paper scenario through the CLI, algorithms, determinism, failures."""
 
 import copy
+import gc
 import json
 import math
 import tomllib
@@ -11,6 +12,7 @@ import tomlw
 
 from conftest import ROOT
 from orchestrator.cli import main
+from orchestrator.master.execution import ExecutionBase, collection_paused
 from orchestrator.master.recorder import read_table
 from orchestrator.runner import run_scenario
 from orchestrator.formation.scenario import load_scenario, parse_scenario
@@ -135,6 +137,52 @@ def test_ctrl_c_keeps_the_results(tmp_path):
     assert result.summary["error"].startswith("interrupted") and not result.summary["complete"]
     table = result.table()
     assert table["time"][-1] == pytest.approx(1.23)
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+@pytest.mark.parametrize("frozen_before", [False, True], ids=["nothing-frozen", "frozen-by-the-process"])
+def test_a_run_leaves_the_garbage_collector_as_it_found_it(tmp_path, monkeypatch, workers, frozen_before):
+    """Initialization pauses the collector and freezes what is alive after it, for the run (D64); the
+    close undoes both. A process that had frozen objects itself keeps exactly those frozen."""
+    during = []
+    run = ExecutionBase.run
+
+    def spy(self, *args, **kwargs):
+        during.append((gc.isenabled(), gc.get_freeze_count()))
+        return run(self, *args, **kwargs)
+
+    monkeypatch.setattr(ExecutionBase, "run", spy)
+    if frozen_before:
+        gc.freeze()
+    before = gc.get_freeze_count()
+    try:
+        result = run_scenario(two_auh(tmp_path, "gc", stop_time=0.2, workers=workers), tmp_path / "gc")
+        assert result.complete and gc.isenabled() and during[0][0] is True
+        if frozen_before:  # nothing more frozen, nothing unfrozen (the count falls as frozen objects go)
+            assert 0 < during[0][1] <= before and 0 < gc.get_freeze_count() <= before
+        else:
+            assert before == 0 and during[0][1] > 0 and gc.get_freeze_count() == 0
+    finally:
+        gc.unfreeze()
+
+
+def test_the_collector_pause_restores_what_it_found_also_after_an_error():
+    assert gc.isenabled()
+    with pytest.raises(RuntimeError):
+        with collection_paused():
+            assert not gc.isenabled()
+            with collection_paused():
+                assert not gc.isenabled()
+            assert not gc.isenabled()  # the inner block found it off and leaves it off
+            raise RuntimeError("boom")
+    assert gc.isenabled()
+    gc.disable()
+    try:
+        with collection_paused():
+            pass
+        assert not gc.isenabled()  # found off, left off
+    finally:
+        gc.enable()
 
 
 def test_python_api_takes_a_scenario_object(tmp_path):

@@ -83,23 +83,30 @@ def temporary_environment(values: dict[str, str]):
                 os.environ[key] = value
 
 
-def instantiate(slaves, t0: float) -> None:
-    """Instantiate every slave and set up its experiment at ``t0`` (s), with the garbage collector
-    paused meanwhile.
+@contextmanager
+def collection_paused():
+    """Python's garbage collector off inside the block, as it was after it (nested blocks too).
 
-    An instance registers its variables as Python objects (a 200-node controller 2,633), and the
-    collector's full passes over everything alive grow with each instance: at N = 64 six of them took
-    0.56 s of the start (docs/benchmarks.md, tenth pass). Paused, they run once, afterwards.
+    Initialization creates many objects that live as long as the run: an instance registers its
+    variables as Python objects (a 200-node controller 2,633), and the collector's passes over
+    everything alive grow with each instance. At N = 256 they took 1.3 s of a 7.4-s start, at N = 64
+    six full passes 0.56 s (docs/benchmarks.md, tenth pass). See also :meth:`ExecutionBase._freeze`.
     """
     enabled = gc.isenabled()
     gc.disable()
     try:
-        for slave in slaves:
-            slave.instantiate()
-            slave.setup(t0)
+        yield
     finally:
         if enabled:
             gc.enable()
+
+
+def instantiate(slaves, t0: float) -> None:
+    """Instantiate every slave and set up its experiment at ``t0`` (s), the collector paused."""
+    with collection_paused():
+        for slave in slaves:
+            slave.instantiate()
+            slave.setup(t0)
 
 
 class ExecutionBase:
@@ -131,6 +138,20 @@ class ExecutionBase:
             self.close()
         finally:
             self._blas_limits.restore_original_limits()
+            if getattr(self, "_frozen", False):
+                self._frozen = False
+                gc.unfreeze()
+
+    def _freeze(self) -> None:
+        """Leave what is alive after initialization (the instances' objects above all) out of the
+        garbage collector's passes until the execution closes (``gc.freeze``, undone at close): paused
+        during initialization (:func:`collection_paused`), the collector would otherwise go through
+        all of it once right after, 1.1 s at N = 256. Objects still go when their last reference
+        does; only cycles among them wait for the close. A process that froze objects itself (or
+        another execution alive in it) keeps its own: nothing is frozen then, and nothing unfrozen."""
+        if not getattr(self, "_frozen", False) and gc.get_freeze_count() == 0:
+            gc.freeze()
+            self._frozen = True
 
     @property
     def start_time(self) -> float:
@@ -254,17 +275,19 @@ class Execution(ExecutionBase):
         propagated, before any instance leaves it; it may raise to refuse the system.
         """
         t0 = self.start_time
-        instantiate(self.slaves.values(), t0)
-        for s in self.structure.simulators:
-            if s.initial_values:
-                self.slaves[s.name].set_parameters(dict(s.initial_values), t0)
-        for slave in self.slaves.values():
-            slave.enter_initialization(t0)
-        self.algorithm.setup(self.structure, self.slaves)
-        self.algorithm.initialize(t0)
-        if check is not None:
-            check(self)
-        self.leave_initialization(self.algorithm.order)
+        with collection_paused():
+            instantiate(self.slaves.values(), t0)
+            for s in self.structure.simulators:
+                if s.initial_values:
+                    self.slaves[s.name].set_parameters(dict(s.initial_values), t0)
+            for slave in self.slaves.values():
+                slave.enter_initialization(t0)
+            self.algorithm.setup(self.structure, self.slaves)
+            self.algorithm.initialize(t0)
+            if check is not None:
+                check(self)
+            self.leave_initialization(self.algorithm.order)
+            self._freeze()  # (before the collector is back: it would go through everything young first)
         self.initialized = True
 
     def leave_initialization(self, simulators) -> None:

@@ -74,8 +74,8 @@ import numpy as np
 
 from .algorithm import (FixedStepAlgorithm, binary_block, block_of, calculate_functions, propagate,
                         resolve_connections, resolve_functions, step_simulators)
-from .execution import (SINGLE_THREADED_BLAS, ExecutionBase, instantiate, read_descriptions, resolve_descriptions,
-                        temporary_environment)
+from .execution import (SINGLE_THREADED_BLAS, ExecutionBase, collection_paused, instantiate, read_descriptions,
+                        resolve_descriptions, temporary_environment)
 from .slave import BinaryBlock, SimulationError, Slave, exit_skipping_library_teardown, unpack
 from .structure import StructureError, SystemStructure
 
@@ -682,6 +682,12 @@ class ParallelExecution(ExecutionBase):
     def initialize(self, check: Callable[["ParallelExecution"], None] | None = None) -> None:
         """As :meth:`Execution.initialize <orchestrator.master.execution.Execution.initialize>`, each
         process for its own simulators, concurrently."""
+        with collection_paused():
+            self._initialize(check)
+            self._freeze()  # (before the collector is back, see Execution.initialize)
+        self.initialized = True
+
+    def _initialize(self, check) -> None:
         t0 = self.start_time
         crossing = sorted({(c.source, tuple(c.source_variables)) for c in self.structure.connections
                            if self.owner[c.source] != self.owner[c.target]})
@@ -699,7 +705,6 @@ class ParallelExecution(ExecutionBase):
         if check is not None:
             check(self)
         self.leave_initialization(None)
-        self.initialized = True
 
     def leave_initialization(self, simulators) -> None:
         """As :meth:`Execution.leave_initialization <orchestrator.master.execution.Execution.leave_initialization>`

@@ -241,6 +241,26 @@ def test_an_input_written_by_two_sources_is_refused(writers):
         structure.check()
 
 
+def test_the_first_input_written_twice_in_a_connections_order_is_named():
+    from orchestrator.master.structure import Connection, Simulator, StructureError, SystemStructure
+
+    sims = [Simulator(n, "x.fmu") for n in ("a", "b", "c")]
+    connections = [Connection("a", ("y1", "y2", "y3"), "c", ("u1", "u2", "u3")),
+                   Connection("b", ("y1", "y2", "y3"), "c", ("u4", "u3", "u2"))]
+    with pytest.raises(StructureError, match=r"^c\.u3 is written by the connection from a and by the connection from b"):
+        SystemStructure(sims, connections, [], [], []).check()
+    connections[1] = Connection("b", ("y1", "y2"), "c", ("u4", "u5"))
+    SystemStructure(sims, connections, [], [], []).check()  # other inputs of the same target: fine
+
+
+def test_duplicate_names_are_refused():
+    from orchestrator.master.structure import Simulator, StructureError, SystemStructure
+
+    sims = [Simulator(n, "x.fmu") for n in ("a", "b", "a")]
+    with pytest.raises(StructureError, match=r"duplicate simulator or function name 'a'"):
+        SystemStructure(sims, [], [LinearTransformation("b")], [], []).check()
+
+
 # -- a system that is not a formation ----------------------------------------------------------
 def _variable(sim, name):
     return E.Variable(simulator=sim, name=name)

@@ -12,6 +12,7 @@ port of a function (a vector of known size).
 
 from __future__ import annotations
 
+import collections
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -119,8 +120,8 @@ class SystemStructure:
 
     def check(self) -> None:
         """Raise :class:`StructureError` for duplicate names, unknown endpoints, port sizes."""
-        names = [s.name for s in self.simulators] + [f.name for f in self.functions]
-        duplicates = sorted({n for n in names if names.count(n) > 1})
+        names = collections.Counter([s.name for s in self.simulators] + [f.name for f in self.functions])
+        duplicates = sorted(n for n, count in names.items() if count > 1)
         if duplicates:
             raise StructureError(f"duplicate simulator or function name {duplicates[0]!r}")
         simulators = {s.name for s in self.simulators}
@@ -135,7 +136,7 @@ class SystemStructure:
             self._check_port(c.source, c.function, c.port, c.offset, len(c.source_variables), "inputs", simulators)
         for c in self.function_outputs:
             self._check_port(c.target, c.function, c.port, c.offset, len(c.target_variables), "outputs", simulators)
-        writers: dict[tuple[str, str], tuple] = {}  # an input has one source
+        writers: dict[str, dict[str, tuple]] = {}  # an input has one source: target -> variable -> writer
         for i, c in enumerate(self.connections):
             self._one_writer(writers, c.target, c.target_variables, (i, f"the connection from {c.source}"))
         for i, c in enumerate(self.function_outputs):
@@ -143,11 +144,14 @@ class SystemStructure:
 
     @staticmethod
     def _one_writer(writers: dict, simulator: str, variables, writer: tuple) -> None:
-        for variable in variables:
-            first = writers.setdefault((simulator, variable), writer)
-            if first != writer:
-                raise StructureError(f"{simulator}.{variable} is written by {first[1]} and by {writer[1]}; "
-                                     "connect each input to one source")
+        # as set operations: a formation of 256 AUHs has some 320,000 written inputs (1,200 W_sum each)
+        taken = writers.setdefault(simulator, {})
+        clash = taken.keys() & variables
+        if clash:
+            variable = next(v for v in variables if v in clash)  # the first in the connection's order
+            raise StructureError(f"{simulator}.{variable} is written by {taken[variable][1]} and by {writer[1]}; "
+                                 "connect each input to one source")
+        taken.update(dict.fromkeys(variables, writer))
 
     def _check_port(self, simulator: str, function: str, port: str, offset: int, size: int, kind: str,
                     simulators: set) -> None:

@@ -5,6 +5,7 @@ import gc
 import json
 import math
 import tomllib
+import weakref
 
 import numpy as np
 import pytest
@@ -164,6 +165,27 @@ def test_a_run_leaves_the_garbage_collector_as_it_found_it(tmp_path, monkeypatch
             assert before == 0 and during[0][1] > 0 and gc.get_freeze_count() == 0
     finally:
         gc.unfreeze()
+
+
+def test_runs_one_after_another_in_a_process_do_not_keep_the_earlier_ones(tmp_path, monkeypatch):
+    """gc.freeze takes every tracked object, unreachable cycles included: each initialization collects
+    first, so a process that runs case after case keeps at most the last run's instances."""
+    from orchestrator.master import slave as slave_module
+
+    alive = weakref.WeakSet()
+    init = slave_module.Slave.__init__
+
+    def spy(self, *args, **kwargs):
+        init(self, *args, **kwargs)
+        alive.add(self)
+
+    monkeypatch.setattr(slave_module.Slave, "__init__", spy)
+    scenario = two_auh(tmp_path, "again", stop_time=0.05)
+    counts = []
+    for run in range(4):
+        assert run_scenario(scenario, tmp_path / f"again{run}").complete
+        counts.append(len(alive))
+    assert counts[-1] <= 2 * counts[0], counts  # (a leader and two pairs: 5 a run; 20 when nothing is collected)
 
 
 def test_the_collector_pause_restores_what_it_found_also_after_an_error():

@@ -137,18 +137,29 @@ class ExecutionBase:
         try:
             self.close()
         finally:
-            self._blas_limits.restore_original_limits()
-            if getattr(self, "_frozen", False):
-                self._frozen = False
-                gc.unfreeze()
+            try:
+                self._blas_limits.restore_original_limits()
+            finally:
+                if getattr(self, "_frozen", False):
+                    self._frozen = False
+                    gc.unfreeze()
+
+    def _collect_before_freezing(self) -> None:
+        """A full collection before an initialization that will freeze (:meth:`_freeze`): ``gc.freeze``
+        takes every tracked object, the unreachable cycles of earlier runs in this process too (a run's
+        slaves and blocks form cycles), and frozen they would outlive every later pass: a process that
+        runs case after case (a campaign's worker) would keep them all."""
+        if gc.get_freeze_count() == 0:
+            gc.collect()
 
     def _freeze(self) -> None:
         """Leave what is alive after initialization (the instances' objects above all) out of the
         garbage collector's passes until the execution closes (``gc.freeze``, undone at close): paused
         during initialization (:func:`collection_paused`), the collector would otherwise go through
         all of it once right after, 1.1 s at N = 256. Objects still go when their last reference
-        does; only cycles among them wait for the close. A process that froze objects itself (or
-        another execution alive in it) keeps its own: nothing is frozen then, and nothing unfrozen."""
+        does; cycles among them wait for the close (and the next run's :meth:`_collect_before_freezing`).
+        A process that had frozen objects itself (or another execution alive in it) freezes nothing
+        here; what the process freezes while this execution is alive is unfrozen at its close."""
         if not getattr(self, "_frozen", False) and gc.get_freeze_count() == 0:
             gc.freeze()
             self._frozen = True
@@ -275,6 +286,7 @@ class Execution(ExecutionBase):
         propagated, before any instance leaves it; it may raise to refuse the system.
         """
         t0 = self.start_time
+        self._collect_before_freezing()
         with collection_paused():
             instantiate(self.slaves.values(), t0)
             for s in self.structure.simulators:

@@ -682,6 +682,7 @@ class ParallelExecution(ExecutionBase):
     def initialize(self, check: Callable[["ParallelExecution"], None] | None = None) -> None:
         """As :meth:`Execution.initialize <orchestrator.master.execution.Execution.initialize>`, each
         process for its own simulators, concurrently."""
+        self._collect_before_freezing()
         with collection_paused():
             self._initialize(check)
             self._freeze()  # (before the collector is back, see Execution.initialize)

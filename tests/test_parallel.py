@@ -236,16 +236,18 @@ def test_a_worker_dead_before_the_run_starts_is_an_outcome_not_an_exception():
     assert_no_workers_left([process.pid])
 
 
-def test_a_failing_prefetched_input_fails_the_step_that_reads_it(monkeypatch):
+@pytest.mark.parametrize("fail_at", [0.0, 0.03])
+def test_a_failing_prefetched_input_fails_the_step_that_reads_it(monkeypatch, fail_at):
     """The master reads its own controllers' function inputs while the worker still steps (for
-    the next step's exchange); a failure there belongs to the next step, as in one process."""
+    the next step's exchange; those of step 0 before the run's clock starts); a failure there belongs
+    to the step that reads them, as in one process."""
     from orchestrator.master import parallel
     from orchestrator.master.slave import SimulationError
 
     prefetch = parallel._Prefetched.prefetch
 
     def failing(self, t):
-        if t >= 0.03 - 1e-12:
+        if t >= fail_at - 1e-12:
             raise SimulationError(f"{self.source.slave.name}.W_hat is not finite at t = {t:.6g} s", "x", t)
         prefetch(self, t)
 
@@ -253,8 +255,28 @@ def test_a_failing_prefetched_input_fails_the_step_that_reads_it(monkeypatch):
     with execution_of(prepare(ring(4, 2, stop_time=0.1))) as execution:
         execution.initialize()
         outcome = execution.run(10)
-    assert not outcome.completed and outcome.steps == 3 and outcome.mid_step
-    assert outcome.error == "auh3_controller.W_hat is not finite at t = 0.03 s"
+    assert not outcome.completed and outcome.steps == round(fail_at / 0.01) and outcome.mid_step
+    assert outcome.error == f"auh3_controller.W_hat is not finite at t = {fail_at:.6g} s"
+
+
+def test_the_run_s_clock_starts_when_the_data_paths_are_complete(monkeypatch):
+    """Outcome.wall_time is the stepping loop: laying out the shared memory and the first reads of the
+    new data path (_start_run) stay outside it, as initialization does."""
+    import time
+
+    from orchestrator.master import parallel
+
+    start_run = parallel.ParallelExecution._start_run
+
+    def slow(self):
+        start_run(self)
+        time.sleep(0.5)
+
+    monkeypatch.setattr(parallel.ParallelExecution, "_start_run", slow)
+    with execution_of(prepare(ring(4, 2, stop_time=0.1))) as execution:
+        execution.initialize()
+        outcome = execution.run(3)
+    assert outcome.completed and outcome.wall_time < 0.5
 
 
 def test_spin_answers_the_readable_connections_or_nothing_after_its_time():
@@ -306,19 +328,21 @@ def test_the_master_reads_its_observers_blocks_while_the_workers_step(monkeypatc
         watched["block"] = watcher.block
         execution.add_observer(watcher)
         assert execution.run(8).completed
+    assert log.index(("read", 0, False)) < log.index(("observe", 0))  # t_0's before the run's first step
     for k in (2, 4, 6, 8):
         read, observed = log.index(("read", k, True)), log.index(("observe", k))
         assert read < observed  # read while the worker stepped, before the observers of t_k
     assert [e for e in log if e[0] == "read" and e[1] % 2] == []  # every 2 steps only
 
 
-def test_a_failing_read_ahead_is_left_for_the_observer_as_in_one_process(monkeypatch):
+@pytest.mark.parametrize("fail_at", [0.0, 0.04])
+def test_a_failing_read_ahead_is_left_for_the_observer_as_in_one_process(monkeypatch, fail_at):
     from orchestrator.master.slave import RealBlock, SimulationError
 
     get, outcomes, watched, calls_after_failure = RealBlock.get, {}, {}, []
 
     def failing(self, t):
-        if self is watched.get("block") and t >= 0.04 - 1e-12:
+        if self is watched.get("block") and t >= fail_at - 1e-12:
             calls_after_failure[-1] += 1
             raise SimulationError(f"{self.slave.name}.eta[1] is not finite at t = {t:.6g} s", self.slave.name, t)
         return get(self, t)
@@ -331,9 +355,9 @@ def test_a_failing_read_ahead_is_left_for_the_observer_as_in_one_process(monkeyp
             watched["block"], calls_after_failure[len(calls_after_failure):] = watcher.block, [0]
             execution.add_observer(watcher)
             outcomes[workers] = execution.run(8)
-    for outcome in outcomes.values():  # failed between the steps, after step 4, as one process fails
-        assert not outcome.completed and outcome.steps == 4 and not outcome.mid_step
-        assert outcome.error == "auh4_plant.eta[1] is not finite at t = 0.04 s"
+    for outcome in outcomes.values():  # failed between the steps, after step 4 (or at t_0), as one process fails
+        assert not outcome.completed and outcome.steps == round(fail_at / 0.01) and not outcome.mid_step
+        assert outcome.error == f"auh4_plant.eta[1] is not finite at t = {fail_at:.6g} s"
     assert calls_after_failure == [1, 1]  # the failed read is not repeated: one read of the failing block each
 
 

@@ -37,7 +37,7 @@ class Outcome:
     completed: bool
     steps: int  # completed macro steps
     time: float  # simulated time reached (s)
-    wall_time: float  # s
+    wall_time: float  # s: the stepping loop, from the observation of t_0 (initialization and the data paths excluded)
     error: str | None = None
     interrupted: bool = False
     mid_step: bool = False
@@ -184,6 +184,7 @@ class ExecutionBase:
         done, stepping = 0, False
         try:
             self._start_run()
+            wall0 = wallclock.perf_counter()  # the data paths are complete: the stepping loop's clock
             self._observe(0, algorithm.start)
             for k in range(steps):
                 if stop is not None and stop():
@@ -213,7 +214,8 @@ class ExecutionBase:
             return Outcome(False, done, t_done, wallclock.perf_counter() - wall0, message, interrupted, stepping)
 
     def _start_run(self) -> None:
-        """Before the first observation (the data paths are complete)."""
+        """Complete the data paths before the first observation (outside :attr:`Outcome.wall_time`,
+        as initialization is)."""
 
     def _observe(self, k: int, t: float) -> None:
         """The observers at ``k`` completed steps, time ``t`` (s): here at once; an execution may

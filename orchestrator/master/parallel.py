@@ -766,6 +766,12 @@ class ParallelExecution(ExecutionBase):
             own = [_Prefetched(i) if not isinstance(i.source, SharedBlock) else i for i in inputs]
             self.functions.append((f, own, outputs, gated))
             self._prefetch.append((f, [i for i in own if isinstance(i, _Prefetched)]))
+        # what step 0 and the observation of t_0 read from this process's simulators, read now, as the
+        # end of every step reads it for the next: the data path's new blocks make their first, checked
+        # reads here, where one process makes them in initialization (a failure is kept, as there)
+        t0 = self.algorithm.start
+        self._prefetch_inputs(0, t0)
+        self._read_ahead(0, t0)
 
     def _observe(self, k: int, t: float) -> None:
         if self._read_failure is not None:  # the observation fails here, between the steps, as in one process

@@ -140,6 +140,8 @@ class _Element(UnitReal):
     variable pythonfmu builds, so a pythonfmu that stores them otherwise fails there.
     """
 
+    _start = None  # set by Fmi2Slave.to_xml for the variables that need a start value
+
     def __init__(self, family: _Family, index: int):
         self._family, self._index = family, index
 
@@ -156,10 +158,10 @@ class _Element(UnitReal):
 
     @property
     def start(self):
-        return self.__dict__.get("_start")
+        return self._start
 
     @start.setter
-    def start(self, value):  # (Fmi2Slave.to_xml sets the start values of what needs one)
+    def start(self, value):
         self._start = value
 
     @property

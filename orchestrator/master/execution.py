@@ -90,7 +90,7 @@ def collection_paused():
     Initialization creates many objects that live as long as the run: an instance registers its
     variables as Python objects (a 200-node controller 2,633), and the collector's passes over
     everything alive grow with each instance. At N = 256 they took 1.3 s of a 7.4-s start, at N = 64
-    six full passes 0.56 s (docs/benchmarks.md, tenth pass). See also :meth:`ExecutionBase._freeze`.
+    six full passes 0.56 s (docs/benchmarks.md, tenth pass). See also :meth:`ExecutionBase._initializing`.
     """
     enabled = gc.isenabled()
     gc.disable()
@@ -140,29 +140,33 @@ class ExecutionBase:
             try:
                 self._blas_limits.restore_original_limits()
             finally:
-                if getattr(self, "_frozen", False):
+                if self._frozen:
                     self._frozen = False
                     gc.unfreeze()
 
-    def _collect_before_freezing(self) -> None:
-        """A full collection before an initialization that will freeze (:meth:`_freeze`): ``gc.freeze``
-        takes every tracked object, the unreachable cycles of earlier runs in this process too (a run's
-        slaves and blocks form cycles), and frozen they would outlive every later pass: a process that
-        runs case after case (a campaign's worker) would keep them all."""
-        if gc.get_freeze_count() == 0:
-            gc.collect()
+    _frozen = False  # this execution froze what was alive after its initialization (_initializing)
 
-    def _freeze(self) -> None:
-        """Leave what is alive after initialization (the instances' objects above all) out of the
-        garbage collector's passes until the execution closes (``gc.freeze``, undone at close): paused
-        during initialization (:func:`collection_paused`), the collector would otherwise go through
-        all of it once right after, 1.1 s at N = 256. Objects still go when their last reference
-        does; cycles among them wait for the close (and the next run's :meth:`_collect_before_freezing`).
-        A process that had frozen objects itself (or another execution alive in it) freezes nothing
-        here; what the process freezes while this execution is alive is unfrozen at its close."""
-        if not getattr(self, "_frozen", False) and gc.get_freeze_count() == 0:
-            gc.freeze()
-            self._frozen = True
+    @contextmanager
+    def _initializing(self):
+        """The block of an initialization: the garbage collector paused (:func:`collection_paused`), and
+        what is alive at its successful end left out of the collector's passes until the execution
+        closes (``gc.freeze``, undone at close). Paused only, the collector would go through all of it
+        once right after, 1.1 s at N = 256. Objects still go when their last reference does; cycles
+        among them wait for the close.
+
+        A full collection comes first: ``gc.freeze`` takes every tracked object, the unreachable cycles
+        of earlier runs in this process too (a run's slaves and blocks form cycles), which a process
+        running case after case (a campaign's worker) would then keep. A process that had frozen
+        objects itself (or another execution alive in it) freezes nothing here; what the process
+        freezes while this execution is alive is unfrozen at its close."""
+        freeze = not self._frozen and gc.get_freeze_count() == 0
+        if freeze:
+            gc.collect()
+        with collection_paused():
+            yield
+            if freeze:  # (before the collector is back: it would go through everything young first)
+                gc.freeze()
+                self._frozen = True
 
     @property
     def start_time(self) -> float:
@@ -288,8 +292,7 @@ class Execution(ExecutionBase):
         propagated, before any instance leaves it; it may raise to refuse the system.
         """
         t0 = self.start_time
-        self._collect_before_freezing()
-        with collection_paused():
+        with self._initializing():
             instantiate(self.slaves.values(), t0)
             for s in self.structure.simulators:
                 if s.initial_values:
@@ -301,7 +304,6 @@ class Execution(ExecutionBase):
             if check is not None:
                 check(self)
             self.leave_initialization(self.algorithm.order)
-            self._freeze()  # (before the collector is back: it would go through everything young first)
         self.initialized = True
 
     def leave_initialization(self, simulators) -> None:

@@ -177,20 +177,23 @@ class NeighbourSums:
         if not self._checked[2]:
             out[...] = self.matrix @ X
             return out
-        rows, indptr, indices, data = self._csr
-        out.fill(0.0)  # the kernel adds into out
-        _csr_matvecs(rows, X.shape[0], X.shape[1], indptr, indices, data, X.reshape(-1), out.reshape(-1))
-        return out
+        return _kernel(self._csr, X, out)
 
     def row(self, i: int, X: np.ndarray) -> np.ndarray:
         """The sum of row ``i`` over ``X`` (shape ``(N, values)``), as :meth:`__call__` computes it."""
         out = np.empty((1, _width(X, self.matrix.shape[1])))
         if not _kernel_fits(X, out, (1, self.matrix.shape[1])):
             return (self.matrix[[i]] @ X)[0]
-        _, indptr, indices, data = self._rows[i]
-        out.fill(0.0)
-        _csr_matvecs(1, X.shape[0], X.shape[1], indptr, indices, data, X.reshape(-1), out.reshape(-1))
-        return out[0]
+        return _kernel(self._rows[i], X, out)[0]
+
+
+def _kernel(csr: tuple, X: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """``out = A X`` by scipy's kernel for ``csr = (rows, indptr, indices, data)`` of ``A``, where
+    :func:`_kernel_fits` said it may."""
+    rows, indptr, indices, data = csr
+    out.fill(0.0)  # the kernel adds into out
+    _csr_matvecs(rows, X.shape[0], X.shape[1], indptr, indices, data, X.reshape(-1), out.reshape(-1))
+    return out
 
 
 def _width(X: np.ndarray, rows: int) -> int:

@@ -74,8 +74,8 @@ import numpy as np
 
 from .algorithm import (FixedStepAlgorithm, binary_block, block_of, calculate_functions, propagate,
                         resolve_connections, resolve_functions, step_simulators)
-from .execution import (SINGLE_THREADED_BLAS, ExecutionBase, collection_paused, instantiate, read_descriptions,
-                        resolve_descriptions, temporary_environment)
+from .execution import (SINGLE_THREADED_BLAS, ExecutionBase, instantiate, read_descriptions, resolve_descriptions,
+                        temporary_environment)
 from .slave import BinaryBlock, SimulationError, Slave, exit_skipping_library_teardown, unpack
 from .structure import StructureError, SystemStructure
 
@@ -682,30 +682,25 @@ class ParallelExecution(ExecutionBase):
     def initialize(self, check: Callable[["ParallelExecution"], None] | None = None) -> None:
         """As :meth:`Execution.initialize <orchestrator.master.execution.Execution.initialize>`, each
         process for its own simulators, concurrently."""
-        self._collect_before_freezing()
-        with collection_paused():
-            self._initialize(check)
-            self._freeze()  # (before the collector is back, see Execution.initialize)
+        with self._initializing():
+            t0 = self.start_time
+            crossing = sorted({(c.source, tuple(c.source_variables)) for c in self.structure.connections
+                               if self.owner[c.source] != self.owner[c.target]})
+            wanted = {w: [key for key in crossing if self.owner[key[0]] == w] for w in range(len(self.conns))}
+            workers = range(len(self.conns))
+            for w in workers:
+                self._send(w, ("enter", t0, wanted[w]))
+            values = self.local.enter_initialization(t0, [key for key in crossing if self.owner[key[0]] == MASTER])
+            for result in self._gather(workers, "entering Initialization Mode"):
+                values.update(result)
+            for w in workers:
+                self._send(w, ("propagate", t0, {k: v for k, v in values.items() if self._reads(w, k)}))
+            self.local.propagate(t0, {k: v for k, v in values.items() if self._reads(MASTER, k)})
+            self._gather(workers, "propagating the initial values")
+            if check is not None:
+                check(self)
+            self.leave_initialization(None)
         self.initialized = True
-
-    def _initialize(self, check) -> None:
-        t0 = self.start_time
-        crossing = sorted({(c.source, tuple(c.source_variables)) for c in self.structure.connections
-                           if self.owner[c.source] != self.owner[c.target]})
-        wanted = {w: [key for key in crossing if self.owner[key[0]] == w] for w in range(len(self.conns))}
-        workers = range(len(self.conns))
-        for w in workers:
-            self._send(w, ("enter", t0, wanted[w]))
-        values = self.local.enter_initialization(t0, [key for key in crossing if self.owner[key[0]] == MASTER])
-        for result in self._gather(workers, "entering Initialization Mode"):
-            values.update(result)
-        for w in workers:
-            self._send(w, ("propagate", t0, {k: v for k, v in values.items() if self._reads(w, k)}))
-        self.local.propagate(t0, {k: v for k, v in values.items() if self._reads(MASTER, k)})
-        self._gather(workers, "propagating the initial values")
-        if check is not None:
-            check(self)
-        self.leave_initialization(None)
 
     def leave_initialization(self, simulators) -> None:
         """As :meth:`Execution.leave_initialization <orchestrator.master.execution.Execution.leave_initialization>`

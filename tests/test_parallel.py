@@ -10,6 +10,7 @@ import json
 import multiprocessing
 import os
 import sys
+from pathlib import Path
 
 import pytest
 import tomlw
@@ -202,8 +203,8 @@ def test_a_worker_that_dies_ends_the_run_with_an_error_naming_it(tmp_path):
     assert_no_workers_left(killed)
 
 
-def test_a_worker_dead_before_its_step_byte_ends_the_run_with_an_error_naming_it(tmp_path):
-    """The worker is gone when the master sends the next step (a closed pipe, not a lost answer):
+def test_a_worker_dead_before_its_step_is_rung_ends_the_run_with_an_error_naming_it(tmp_path):
+    """The worker is gone when the master rings the next step (nothing will answer it, D66):
     still an error naming it, exit 1, and the table up to the last completed step."""
     killed = []
 
@@ -295,6 +296,73 @@ def test_spin_answers_the_readable_connections_or_nothing_after_its_time():
         with pytest.raises(EOFError):
             quiet[0].recv_bytes()
     assert _spin([loud[0]], 0.0) == []  # no spin: the caller blocks at once
+
+
+@pytest.mark.parametrize("spin", [0.0, 0.01])
+def test_a_bell_wakes_its_waiter_once_per_ring_or_reports_the_other_side_gone(spin):
+    import threading
+    import time
+
+    from orchestrator.master.parallel import ALIVE_CHECK, _Bell
+
+    bell = _Bell(multiprocessing.get_context("spawn").Semaphore(0))
+    bell.ring()
+    bell.ring()
+    assert bell.wait(spin, lambda: True) and bell.wait(spin, lambda: True)  # two rings, two wakes
+    looks = []
+
+    def gone():
+        looks.append(time.perf_counter())
+        return False
+
+    started = time.perf_counter()
+    assert not bell.wait(spin, gone)  # not rung and the other side is gone: answered, not hung
+    assert len(looks) == 1 and looks[0] - started >= ALIVE_CHECK * 0.9
+    later = threading.Timer(3 * ALIVE_CHECK, bell.ring)
+    later.start()
+    assert bell.wait(spin, lambda: True)  # rung while blocked (three looks at a living other side)
+    later.join()
+    assert not bell.semaphore.acquire(False)  # nothing left over
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_workers_end_by_themselves_when_the_master_is_killed(tmp_path):
+    """A master killed with SIGKILL (no quit byte, no close) leaves no worker behind: each notices
+    that its parent is gone within ALIVE_CHECK of blocking (D66)."""
+    import signal
+    import subprocess
+    import time
+
+    script = tmp_path / "master.py"
+    script.write_text(f"""
+import sys, time
+sys.path[:0] = [{str(ROOT)!r}, {str(ROOT / "tests")!r}]
+from test_parallel import ring
+from orchestrator.runner import execution_of, prepare
+if __name__ == "__main__":
+    with execution_of(prepare(ring(4, 2, stop_time=0.05))) as execution:
+        execution.initialize()
+        execution.run(2)
+        print(*[p.pid for p in execution.workers], flush=True)
+        time.sleep(60)
+""")
+    master = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
+    try:
+        (pid,) = [int(p) for p in master.stdout.readline().split()]
+    finally:
+        master.send_signal(signal.SIGKILL)
+        master.wait(10)
+
+    def running(pid):  # a zombie (ended, not yet reaped by its new parent) counts as ended
+        try:
+            return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+        except (FileNotFoundError, ProcessLookupError):
+            return False
+
+    deadline = time.monotonic() + 10
+    while running(pid) and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert not running(pid)
 
 
 class _Watcher:

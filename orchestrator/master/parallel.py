@@ -15,7 +15,7 @@ worker (a formation's master steps a share of the agents itself, see
 
 1. the master calculates the functions from the outputs at ``t_k`` and writes their
    outputs (with a "set me" flag) into shared memory;
-2. it sends one byte to each worker; every worker steps its simulators in the global
+2. it rings each worker's ``go`` semaphore (:class:`_Bell`); every worker steps its simulators in the global
    order (Gauss-Seidel or Jacobi, :func:`~orchestrator.master.algorithm.step_simulators`),
    reading the outputs of other processes at ``t_k`` from shared memory, and then
    *publishes* its outputs at ``t_{k+1}``;
@@ -23,10 +23,13 @@ worker (a formation's master steps a share of the agents itself, see
    ``k - 1``: its own simulators have not stepped yet, and the workers publish into the
    other slot), then steps its own simulators the same way and reads their function inputs
    for step ``k + 1`` (:class:`_Prefetched`);
-4. each worker answers one byte (or, on failure, the error).
+4. each worker rings its ``done`` semaphore, after writing the error on its pipe when the
+   step failed (and its FMUs' log messages, when there are any).
 
-Between the bytes of a step a process polls its pipe for up to :data:`SPIN_TIMEOUT` before it
-blocks, when there are no more processes than cores (docs/deviations.md D53).
+Waiting for a ring, a process polls the semaphore for up to :data:`SPIN_TIMEOUT` before it
+blocks, when there are no more processes than cores (docs/deviations.md D53); a blocked one
+looks every :data:`ALIVE_CHECK` s whether the other side still lives (D66). Commands other
+than a step are pickled messages on the pipe, each followed by a ring of ``go``.
 
 Shared memory holds one slot per published block (one ``fmi2GetReal`` per block and
 step): the outputs another process reads through a connection (two slots, ``t_k`` and
@@ -52,7 +55,8 @@ other partitions are refused with :class:`~orchestrator.master.structure.Structu
 Occasional reads (:meth:`~ParallelExecution.value`, blocks asked for during
 :meth:`~ParallelExecution.initialize`) are messages to the worker. Workers ignore SIGINT (the master
 stops them between steps) and are always shut down: leaving the ``with`` block sends them
-the quit byte, then terminates (and kills) any that do not exit.
+the quit byte, then terminates (and kills) any that do not exit; a worker whose master died
+ends by itself.
 """
 
 from __future__ import annotations
@@ -80,11 +84,55 @@ from .slave import BinaryBlock, SimulationError, Slave, exit_skipping_library_te
 from .structure import StructureError, SystemStructure
 
 MASTER = -1  # owner index of the master process's simulators
-STEP, QUIT, OK = b"s", b"q", b"\x00"
+QUIT = b"q"
 SHUTDOWN_TIMEOUT = 10.0  # s a worker gets to free its instances after the quit byte
-#: s a process polls for the next byte of a step before it blocks in the kernel (when there are no
-#: more processes than cores): a process that sleeps between the steps wakes up late (D53)
+#: s a process polls for the other side of a step's hand-shake before it blocks in the kernel (when
+#: there are no more processes than cores): a process that sleeps between the steps wakes up late (D53)
 SPIN_TIMEOUT = 0.002
+#: s between two looks at whether the other side of a blocked hand-shake still lives (D66)
+ALIVE_CHECK = 0.05
+
+
+class _Bell:
+    """One direction of a step's hand-shake: a semaphore that one process rings and the other waits
+    for (D66). A round trip costs 0.3 us where a byte each way on a pipe costs 13.5 us.
+
+    The master rings a worker's ``go`` bell for every step, and after every command it wrote on the
+    pipe (so the worker tells them apart by whether the pipe holds a message); the worker rings its
+    ``done`` bell after every step, after writing any message the step has (a failure, FMU logs).
+    """
+
+    def __init__(self, semaphore):
+        self.semaphore = semaphore
+
+    def ring(self) -> None:
+        self.semaphore.release()
+
+    def wait(self, spin: float, alive: Callable[[], bool]) -> bool:
+        """Wait for a ring: poll for up to ``spin`` s, then block, asking ``alive()`` every
+        :data:`ALIVE_CHECK` s. True when rung; False when ``alive()`` answered False first."""
+        acquire = self.semaphore.acquire
+        if acquire(False):
+            return True
+        if spin > 0:
+            deadline = wallclock.perf_counter() + spin
+            while wallclock.perf_counter() < deadline:
+                if acquire(False):
+                    return True
+        while not acquire(True, ALIVE_CHECK):
+            if not alive():
+                return acquire(False)
+        return True
+
+
+def _has_data(conn) -> Callable[[], bool]:
+    """A function answering at once whether ``conn`` holds a message (or its end): a ``select.poll`` of
+    its descriptor (0.5 us) where the platform has one, else the connection's own poll."""
+    if not hasattr(select, "poll"):
+        return lambda: _readable(conn)
+    poller = select.poll()
+    poller.register(conn.fileno(), select.POLLIN)
+    return lambda: bool(poller.poll(0))
 
 
 def _spin(conns, seconds: float) -> list:
@@ -459,9 +507,10 @@ class _Plan:
     spin: float = 0.0  # s, see SPIN_TIMEOUT
 
 
-def _worker_main(plan: _Plan, conn) -> None:
-    """A worker: serve the master's commands, then one byte per step, until the quit byte; then the
-    process ends without the C libraries' destructors (:func:`exit_skipping_library_teardown`)."""
+def _worker_main(plan: _Plan, conn, go, done) -> None:
+    """A worker: serve the master's commands and steps (rung on the ``go`` semaphore, answered on
+    ``done``, D66) until the quit byte or the master's end; then the process ends without the C
+    libraries' destructors (:func:`exit_skipping_library_teardown`)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole process group; the master decides
     logs: list = []
     log = (lambda instance, status, text: logs.append((instance, status, text))) if plan.log else None
@@ -469,7 +518,7 @@ def _worker_main(plan: _Plan, conn) -> None:
     try:
         if _answer(conn, "load", plan, logs, lambda: state.update(partition=_Partition(
                 plan.structure, plan.names, read_descriptions(plan.fmus), log))):
-            _serve(plan, conn, state, logs)
+            _serve(plan, conn, _Bell(go), _Bell(done), state, logs)
     except (EOFError, BrokenPipeError):
         pass  # the master is gone
     finally:
@@ -481,8 +530,9 @@ def _worker_main(plan: _Plan, conn) -> None:
     exit_skipping_library_teardown(0)
 
 
-def _serve(plan: _Plan, conn, state: dict, logs: list) -> None:
+def _serve(plan: _Plan, conn, go: _Bell, done: _Bell, state: dict, logs: list) -> None:
     partition, clock = state["partition"], _Clock()
+    has_message, master = _has_data(conn), os.getppid()
 
     def attach(name, entries, size):
         state["memory"], data = _open_shared(size, name)
@@ -492,21 +542,23 @@ def _serve(plan: _Plan, conn, state: dict, logs: list) -> None:
     def now():
         return plan.start + clock.k * plan.h
 
-    while True:
-        _spin((conn,), plan.spin)
-        message = conn.recv_bytes()
-        if message == STEP:
-            k = clock.k
-            t = plan.start + k * plan.h
-            if not _answer(conn, "step", plan, logs, lambda: partition.step(plan.method, k, t, plan.h), quiet=True):
-                continue
+    def step():
+        k = clock.k
+        t = plan.start + k * plan.h
+        if _answer(conn, "step", plan, logs, lambda: partition.step(plan.method, k, t, plan.h), quiet=True):
             clock.k = k + 1
-            if _answer(conn, "publish", plan, logs, lambda: partition.publish(k + 1, t + plan.h), quiet=True):
-                if logs:
-                    _reply(conn, ("ok", None), logs)
-                else:
-                    conn.send_bytes(OK)
-        elif message == QUIT:
+            if _answer(conn, "publish", plan, logs, lambda: partition.publish(k + 1, t + plan.h), quiet=True) and logs:
+                _reply(conn, ("ok", None), logs)
+        done.ring()  # after any message of the step: the master reads it once rung
+
+    while True:
+        if not go.wait(plan.spin, lambda: os.getppid() == master):
+            return  # the master is gone (this process was handed to another parent)
+        if not has_message():  # rung without a message: a step
+            step()
+            continue
+        message = conn.recv_bytes()
+        if message == QUIT:
             return
         else:
             command, *args = pickle.loads(message)
@@ -601,6 +653,9 @@ class ParallelExecution(ExecutionBase):
         self.observers: list = []
         self.processes: list = []
         self.conns: list = []
+        self._go: list[_Bell] = []  # per worker: rung for each step and after each command (D66)
+        self._done: list[_Bell] = []  # per worker: rung by it after each step
+        self._has_message: list = []  # per worker: whether its pipe holds a message (_has_data)
         self.pending: set[int] = set()  # workers owing the answer to a step
         self.local: _Partition | None = None
         self.entries: dict[tuple, Entry] = {}
@@ -630,7 +685,8 @@ class ParallelExecution(ExecutionBase):
                          sorted(fmus), self.algorithm.method, self.algorithm.start, self.algorithm.h,
                          self.log is not None, self.spin)
             mine, theirs = context.Pipe()
-            process = context.Process(target=_worker_main, args=(plan, theirs), daemon=True,
+            go, done = context.Semaphore(0), context.Semaphore(0)
+            process = context.Process(target=_worker_main, args=(plan, theirs, go, done), daemon=True,
                                       name=f"cosim-worker-{index + 1}")
             # a spawned worker inherits os.environ; a thread count the user set stays
             with temporary_environment({k: os.environ.get(k, v) for k, v in SINGLE_THREADED_BLAS.items()}):
@@ -638,17 +694,21 @@ class ParallelExecution(ExecutionBase):
             theirs.close()
             self.processes.append(process)
             self.conns.append(mine)
+            self._go.append(_Bell(go))
+            self._done.append(_Bell(done))
+            self._has_message.append(_has_data(mine))
         local = [n for n in self.order if self.owner[n] == MASTER]
         self.local = _Partition(self.structure, local, self.descriptions, self.log)
         self._gather(range(len(self.conns)), "loading the FMUs")
 
     def close(self) -> None:
         """Stop every worker (quit byte, then terminate, then kill), free every instance; never raises."""
-        for conn in self.conns:
+        for conn, go in zip(self.conns, self._go):
             try:
                 conn.send_bytes(QUIT)
             except (OSError, ValueError):
                 pass
+            go.ring()
         deadline = wallclock.monotonic() + SHUTDOWN_TIMEOUT
         for process in self.processes:
             process.join(max(0.0, deadline - wallclock.monotonic()))
@@ -662,6 +722,7 @@ class ParallelExecution(ExecutionBase):
         for conn in self.conns:
             conn.close()
         self.processes, self.conns, self.pending = [], [], set()
+        self._go, self._done, self._has_message = [], [], []
         if self.local is not None:
             self.local.close()
             self.local = None
@@ -839,12 +900,8 @@ class ParallelExecution(ExecutionBase):
         except SimulationError:
             self._settle_quietly()  # t_k was complete: observed, as one process would have
             raise
-        for w, conn in enumerate(self.conns):
-            try:
-                conn.send_bytes(STEP)
-            except (OSError, ValueError):  # the worker is gone (its end of the pipe closed)
-                self._settle_quietly()
-                raise self._dead(w, f"step {k} (t = {t:.6g} s)") from None
+        for w, go in enumerate(self._go):  # a worker that is gone is found waiting for its answer
+            go.ring()
             self.pending.add(w)
         # the observers at t_k while the workers step: they publish t_{k+1} into the other slot,
         # and this process's own simulators step only after the observers
@@ -881,7 +938,7 @@ class ParallelExecution(ExecutionBase):
     def _finish_step(self, k: int) -> None:
         """Wait for every worker's answer to step ``k``; raise the first failure in the global order."""
         failures = []
-        for w, message in self._answers(set(self.pending), f"step {k} (t = {self.algorithm.time(k):.6g} s)"):
+        for w, message in self._step_answers(set(self.pending), f"step {k} (t = {self.algorithm.time(k):.6g} s)"):
             if message[0] == "error":
                 failures.append(message)
         if failures:
@@ -1040,6 +1097,7 @@ class ParallelExecution(ExecutionBase):
             self.conns[w].send_bytes(pickle.dumps(message))
         except (OSError, ValueError):
             raise self._dead(w, f"'{message[0]}'") from None
+        self._go[w].ring()  # the worker finds the message on its pipe
 
     def _ask(self, simulator: str, command: str, *args):
         """One command to the worker owning ``simulator``; its answer (raises its SimulationError)."""
@@ -1063,12 +1121,31 @@ class ParallelExecution(ExecutionBase):
         """Read answers still owed (a step interrupted by Ctrl-C) before a new command."""
         if self.pending:
             try:
-                list(self._answers(set(self.pending), "the interrupted step"))
+                list(self._step_answers(set(self.pending), "the interrupted step"))
             except SimulationError:
                 pass
 
+    def _step_answers(self, workers: set, what: str):
+        """Yield ``(worker, message)`` for the step each of ``workers`` owes, in worker order: once its
+        ``done`` bell rang, the message on its pipe, or ``("ok", None)`` without one (D66); a worker
+        that dies first raises WorkerError."""
+        for w in sorted(workers):
+            process = self.processes[w]
+            if not self._done[w].wait(self.spin, lambda: process.exitcode is None):
+                raise self._dead(w, what)
+            self.pending.discard(w)
+            if not self._has_message[w]():
+                yield w, ("ok", None)
+                continue
+            try:
+                data = self.conns[w].recv_bytes()
+            except (EOFError, OSError):
+                raise self._dead(w, what) from None
+            yield w, self._message(data)
+
     def _answers(self, workers: set, what: str):
-        """Yield ``(worker, message)`` as the answers arrive; a worker that dies raises WorkerError."""
+        """Yield ``(worker, message)`` as the answers to a command arrive; a worker that dies raises
+        WorkerError."""
         waiting = {self.conns[w]: w for w in workers}
         sentinels = {self.processes[w].sentinel: w for w in workers}
         while waiting:
@@ -1079,15 +1156,12 @@ class ParallelExecution(ExecutionBase):
                         data = ready.recv_bytes()
                     except (EOFError, OSError):
                         raise self._dead(w, what) from None
-                    self.pending.discard(w)
                     sentinels.pop(self.processes[w].sentinel, None)
                     yield w, self._message(data)
                 elif ready in sentinels and not self.conns[sentinels[ready]].poll():
                     raise self._dead(sentinels[ready], what)
 
     def _message(self, data: bytes) -> tuple:
-        if data == OK:
-            return ("ok", None)
         message = pickle.loads(data)
         if self.log is not None:
             for instance, status, text in message[-1]:

@@ -280,6 +280,36 @@ def test_the_run_s_clock_starts_when_the_data_paths_are_complete(monkeypatch):
     assert outcome.completed and outcome.wall_time < 0.5
 
 
+@pytest.mark.parametrize("workers", [1, 2])
+def test_the_observers_first_reads_stay_outside_the_run_s_clock(monkeypatch, workers):
+    """An observer's block (asked for after initialize) is first read at t_0 before the clock starts,
+    in one process as in the parallel master (the first reads are the checked ones, D61), and the
+    observation of t_0 finds it read."""
+    import time
+
+    from orchestrator.master.slave import RealBlock
+
+    get, watched, reads = RealBlock.get, {}, []
+
+    def slow_first_read(self, t):
+        if self is watched.get("block") and self.version != self.slave.version:
+            reads.append(round(t / 0.01))
+            if t == 0.0:
+                time.sleep(0.5)
+        return get(self, t)
+
+    monkeypatch.setattr(RealBlock, "get", slow_first_read)
+    with execution_of(prepare(ring(4, workers, stop_time=0.1))) as execution:
+        execution.initialize()
+        log = []
+        watcher = _Watcher(execution, "auh4_plant", 1, log)  # one of the master's own simulators
+        watched["block"] = watcher.block
+        execution.add_observer(watcher)
+        outcome = execution.run(3)
+    assert outcome.completed and outcome.wall_time < 0.5
+    assert reads == [0, 1, 2, 3] and log[0] == ("observe", 0)  # one read per version, t_0's ahead
+
+
 def test_spin_answers_the_readable_connections_or_nothing_after_its_time():
     from multiprocessing import Pipe
 

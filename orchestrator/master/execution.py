@@ -224,8 +224,17 @@ class ExecutionBase:
     def _observe(self, k: int, t: float) -> None:
         """The observers at ``k`` completed steps, time ``t`` (s): here at once; an execution may
         defer them into its next step (:meth:`_settle` runs what is deferred)."""
+        self._raise_read_failure()
         for obs in self.observers:
             obs.observe(k, t)
+
+    #: a read of the observers' blocks ahead of their observation that failed: the observation fails with it
+    _read_failure: SimulationError | None = None
+
+    def _raise_read_failure(self) -> None:
+        if self._read_failure is not None:
+            failure, self._read_failure = self._read_failure, None
+            raise failure
 
     def _settle(self) -> None:
         """Run any deferred observation (before the run ends at a completed step)."""
@@ -271,6 +280,7 @@ class Execution(ExecutionBase):
         self.slaves: dict[str, Slave] = {}
         self.observers: list = []
         self.initialized = False
+        self._observed: list = []  # the blocks asked for after initialize: the observers' (see _start_run)
 
     # -- life cycle ------------------------------------------------------------
     def open(self) -> None:
@@ -323,8 +333,23 @@ class Execution(ExecutionBase):
         caller reads it, in steps (a hint for :mod:`orchestrator.master.parallel`, and for a binary
         output, see :func:`~orchestrator.master.algorithm.block_of`). ``binary``: the OSMP binary
         output standing for these variables, read through it instead (a view of the FMU's buffer:
-        copy what you keep)."""
-        return block_of(self.slaves[simulator], variables, binary, every=every)
+        copy what you keep). A block asked for after :meth:`initialize` is an observer's: it is read
+        at ``t_0`` before the stepping loop's clock starts (:meth:`_start_run`)."""
+        block = block_of(self.slaves[simulator], variables, binary, every=every)
+        if self.initialized:
+            self._observed.append(block)
+        return block
+
+    def _start_run(self) -> None:
+        """The observers' blocks read at ``t_0`` now, as the parallel master reads its own (D63): their
+        first reads are the checked ones (D61), which belong to the start of a run, not to its stepping.
+        A failure is kept: the observation of ``t_0`` fails with it, where its own read would have failed."""
+        self._read_failure = None
+        try:
+            for block in self._observed:
+                block.get(self.start_time)
+        except SimulationError as err:
+            self._read_failure = err
 
     def _recheck(self, t: float) -> None:
         for slave in self.slaves.values():

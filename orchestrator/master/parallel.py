@@ -671,7 +671,6 @@ class ParallelExecution(ExecutionBase):
         self._flushed_at: int | None = None  # the step the workers last published everything at
         self.functions: list = []
         self._prefetch_failure: SimulationError | None = None
-        self._read_failure: SimulationError | None = None  # of _read_ahead, for the next observation
         # this process and the workers each on a core of their own: poll, do not sleep, between steps
         self.spin = SPIN_TIMEOUT if len(self.partition) + 1 <= (os.cpu_count() or 1) else 0.0
 
@@ -830,9 +829,7 @@ class ParallelExecution(ExecutionBase):
         self._read_ahead(0, t0)
 
     def _observe(self, k: int, t: float) -> None:
-        if self._read_failure is not None:  # the observation fails here, between the steps, as in one process
-            failure, self._read_failure = self._read_failure, None
-            raise failure
+        self._raise_read_failure()  # the observation fails here, between the steps, as in one process
         self._deferred = (k, t)  # run inside the next step, while the workers step (see _step)
 
     def _settle(self) -> None:

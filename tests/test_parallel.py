@@ -335,10 +335,12 @@ def test_a_bell_wakes_its_waiter_once_per_ring_or_reports_the_other_side_gone(sp
 
     from orchestrator.master.parallel import ALIVE_CHECK, _Bell
 
-    bell = _Bell(multiprocessing.get_context("spawn").Semaphore(0))
+    context = multiprocessing.get_context("spawn")
+    bell = _Bell(context.Semaphore(0), context.Semaphore(0))
     bell.ring()
-    bell.ring()
+    bell.ring(letter=True)
     assert bell.wait(spin, lambda: True) and bell.wait(spin, lambda: True)  # two rings, two wakes
+    assert bell.letter() and not bell.letter()  # one of them with a letter
     looks = []
 
     def gone():
@@ -350,9 +352,66 @@ def test_a_bell_wakes_its_waiter_once_per_ring_or_reports_the_other_side_gone(sp
     assert len(looks) == 1 and looks[0] - started >= ALIVE_CHECK * 0.9
     later = threading.Timer(3 * ALIVE_CHECK, bell.ring)
     later.start()
-    assert bell.wait(spin, lambda: True)  # rung while blocked (three looks at a living other side)
+    assert bell.wait(spin, lambda: True) and not bell.letter()  # rung while blocked, three looks on
     later.join()
     assert not bell.semaphore.acquire(False)  # nothing left over
+
+
+def test_a_letter_larger_than_the_pipe_flows_while_it_is_written():
+    """The ring comes before the letter, so the reader drains the pipe while the writer writes: a
+    message of 4 MB (a pipe holds 64 kB) arrives whole instead of blocking the writer forever."""
+    import threading
+
+    from orchestrator.master.parallel import _Bell
+
+    context = multiprocessing.get_context("spawn")
+    bell, (reader, writer) = _Bell(context.Semaphore(0), context.Semaphore(0)), context.Pipe(duplex=False)
+    letter = bytes(range(256)) * (1 << 14)
+
+    def send():
+        bell.ring(letter=True)
+        writer.send_bytes(letter)
+
+    sender = threading.Thread(target=send, daemon=True)
+    sender.start()
+    assert bell.wait(0.0, lambda: True) and bell.letter()
+    assert reader.recv_bytes() == letter
+    sender.join(10)
+    assert not sender.is_alive()
+
+
+def _master_script(path, body: str):
+    """A script at ``path`` that opens and initializes a 2-process ring of 4 AUHs, then runs ``body``
+    (indented by 8 spaces) with ``execution`` (for tests that need a master in a process of its own)."""
+    path.write_text(f"""
+import sys, time
+sys.path[:0] = [{str(ROOT)!r}, {str(ROOT / "tests")!r}]
+from test_parallel import ring
+from orchestrator.master.slave import SimulationError
+from orchestrator.runner import execution_of, prepare
+if __name__ == "__main__":
+    with execution_of(prepare(ring(4, 2, stop_time=0.05))) as execution:
+        execution.initialize()
+{body}""")
+    return path
+
+
+def test_a_command_larger_than_the_pipe_reaches_the_worker(tmp_path):
+    """A command of more than a pipe's 64 kB to a worker that waits for its bell (a 64-AUH run's layout
+    hung so before the letters came first, D66), in a process of its own with a time limit."""
+    import subprocess
+
+    script = _master_script(tmp_path / "big_command.py", """\
+        names = [f"no_such_variable_{i}" for i in range(20_000)]  # some 500 kB pickled
+        try:
+            execution._ask("auh1_plant", "get", "auh1_plant", names, 0.0)
+        except SimulationError as err:
+            print("answered:", str(err)[:60])
+        print("completed" if execution.run(3).completed else "failed")
+""")
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "answered: auh1_plant: no variable 'no_such_variable_0'" in done.stdout and "completed" in done.stdout
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
@@ -363,15 +422,7 @@ def test_workers_end_by_themselves_when_the_master_is_killed(tmp_path):
     import subprocess
     import time
 
-    script = tmp_path / "master.py"
-    script.write_text(f"""
-import sys, time
-sys.path[:0] = [{str(ROOT)!r}, {str(ROOT / "tests")!r}]
-from test_parallel import ring
-from orchestrator.runner import execution_of, prepare
-if __name__ == "__main__":
-    with execution_of(prepare(ring(4, 2, stop_time=0.05))) as execution:
-        execution.initialize()
+    script = _master_script(tmp_path / "master.py", """\
         execution.run(2)
         print(*[p.pid for p in execution.workers], flush=True)
         time.sleep(60)

@@ -23,13 +23,13 @@ worker (a formation's master steps a share of the agents itself, see
    ``k - 1``: its own simulators have not stepped yet, and the workers publish into the
    other slot), then steps its own simulators the same way and reads their function inputs
    for step ``k + 1`` (:class:`_Prefetched`);
-4. each worker rings its ``done`` semaphore, after writing the error on its pipe when the
-   step failed (and its FMUs' log messages, when there are any).
+4. each worker rings its ``done`` semaphore, with a letter (a message on its pipe, written
+   after the ring) when the step failed or its FMUs logged.
 
 Waiting for a ring, a process polls the semaphore for up to :data:`SPIN_TIMEOUT` before it
 blocks, when there are no more processes than cores (docs/deviations.md D53); a blocked one
 looks every :data:`ALIVE_CHECK` s whether the other side still lives (D66). Commands other
-than a step are pickled messages on the pipe, each followed by a ring of ``go``.
+than a step are pickled messages on the pipe, each announced by a ring of ``go`` with a letter.
 
 Shared memory holds one slot per published block (one ``fmi2GetReal`` per block and
 step): the outputs another process reads through a connection (two slots, ``t_k`` and
@@ -95,18 +95,26 @@ ALIVE_CHECK = 0.05
 
 class _Bell:
     """One direction of a step's hand-shake: a semaphore that one process rings and the other waits
-    for (D66). A round trip costs 0.3 us where a byte each way on a pipe costs 13.5 us.
+    for, and a second one that says a ring comes with a letter, a message on the pipe (D66). A round
+    trip costs 0.3 us where a byte each way on a pipe costs 13.5 us.
 
-    The master rings a worker's ``go`` bell for every step, and after every command it wrote on the
-    pipe (so the worker tells them apart by whether the pipe holds a message); the worker rings its
-    ``done`` bell after every step, after writing any message the step has (a failure, FMU logs).
+    The master rings a worker's ``go`` bell for every step, and with a letter for every command; the
+    worker rings its ``done`` bell after every step, with a letter when the step has a message (a
+    failure, FMU logs). The letter is written after the ring and read once rung, so a message larger
+    than the pipe holds flows while it is written.
     """
 
-    def __init__(self, semaphore):
-        self.semaphore = semaphore
+    def __init__(self, semaphore, letters):
+        self.semaphore, self.letters = semaphore, letters
 
-    def ring(self) -> None:
+    def ring(self, letter: bool = False) -> None:
+        if letter:  # first: the other side, woken by the ring, must see it
+            self.letters.release()
         self.semaphore.release()
+
+    def letter(self) -> bool:
+        """After a ring was waited for: whether it came with a letter (then read it from the pipe)."""
+        return self.letters.acquire(False)
 
     def wait(self, spin: float, alive: Callable[[], bool]) -> bool:
         """Wait for a ring: poll for up to ``spin`` s, then block, asking ``alive()`` every
@@ -123,16 +131,6 @@ class _Bell:
             if not alive():
                 return acquire(False)
         return True
-
-
-def _has_data(conn) -> Callable[[], bool]:
-    """A function answering at once whether ``conn`` holds a message (or its end): a ``select.poll`` of
-    its descriptor (0.5 us) where the platform has one, else the connection's own poll."""
-    if not hasattr(select, "poll"):
-        return lambda: _readable(conn)
-    poller = select.poll()
-    poller.register(conn.fileno(), select.POLLIN)
-    return lambda: bool(poller.poll(0))
 
 
 def _spin(conns, seconds: float) -> list:
@@ -507,7 +505,7 @@ class _Plan:
     spin: float = 0.0  # s, see SPIN_TIMEOUT
 
 
-def _worker_main(plan: _Plan, conn, go, done) -> None:
+def _worker_main(plan: _Plan, conn, go: _Bell, done: _Bell) -> None:
     """A worker: serve the master's commands and steps (rung on the ``go`` semaphore, answered on
     ``done``, D66) until the quit byte or the master's end; then the process ends without the C
     libraries' destructors (:func:`exit_skipping_library_teardown`)."""
@@ -518,7 +516,7 @@ def _worker_main(plan: _Plan, conn, go, done) -> None:
     try:
         if _answer(conn, "load", plan, logs, lambda: state.update(partition=_Partition(
                 plan.structure, plan.names, read_descriptions(plan.fmus), log))):
-            _serve(plan, conn, _Bell(go), _Bell(done), state, logs)
+            _serve(plan, conn, go, done, state, logs)
     except (EOFError, BrokenPipeError):
         pass  # the master is gone
     finally:
@@ -531,8 +529,7 @@ def _worker_main(plan: _Plan, conn, go, done) -> None:
 
 
 def _serve(plan: _Plan, conn, go: _Bell, done: _Bell, state: dict, logs: list) -> None:
-    partition, clock = state["partition"], _Clock()
-    has_message, master = _has_data(conn), os.getppid()
+    partition, clock, master = state["partition"], _Clock(), os.getppid()
 
     def attach(name, entries, size):
         state["memory"], data = _open_shared(size, name)
@@ -545,16 +542,20 @@ def _serve(plan: _Plan, conn, go: _Bell, done: _Bell, state: dict, logs: list) -
     def step():
         k = clock.k
         t = plan.start + k * plan.h
-        if _answer(conn, "step", plan, logs, lambda: partition.step(plan.method, k, t, plan.h), quiet=True):
+        answer = _attempt("step", plan, lambda: partition.step(plan.method, k, t, plan.h))
+        if answer[0] == "ok":
             clock.k = k + 1
-            if _answer(conn, "publish", plan, logs, lambda: partition.publish(k + 1, t + plan.h), quiet=True) and logs:
-                _reply(conn, ("ok", None), logs)
-        done.ring()  # after any message of the step: the master reads it once rung
+            answer = _attempt("publish", plan, lambda: partition.publish(k + 1, t + plan.h))
+        if answer[0] == "ok" and not logs:
+            done.ring()
+        else:
+            done.ring(letter=True)
+            _reply(conn, answer, logs)
 
     while True:
         if not go.wait(plan.spin, lambda: os.getppid() == master):
             return  # the master is gone (this process was handed to another parent)
-        if not has_message():  # rung without a message: a step
+        if not go.letter():  # rung without a letter: a step
             step()
             continue
         message = conn.recv_bytes()
@@ -569,20 +570,22 @@ def _serve(plan: _Plan, conn, go: _Bell, done: _Bell, state: dict, logs: list) -
             _answer(conn, command, plan, logs, call)
 
 
-def _answer(conn, what: str, plan: _Plan, logs: list, call, quiet: bool = False) -> bool:
-    """Run ``call``; answer its result (unless ``quiet``) or its failure. True if it succeeded."""
+def _answer(conn, what: str, plan: _Plan, logs: list, call) -> bool:
+    """Run ``call`` and answer its result or its failure (:func:`_attempt`). True if it succeeded."""
+    answer = _attempt(what, plan, call)
+    _reply(conn, answer, logs)
+    return answer[0] == "ok"
+
+
+def _attempt(what: str, plan: _Plan, call) -> tuple:
+    """Run ``call``: ``("ok", result)``, or ``("error", what, text, instance, time)``."""
     try:
-        result = call()
+        return "ok", call()
     except SimulationError as err:
-        _reply(conn, ("error", what, str(err), err.instance, err.time), logs)
-        return False
+        return "error", what, str(err), err.instance, err.time
     except Exception as err:  # a bug must reach the master as a message, not kill the worker silently
-        _reply(conn, ("error", what, f"worker {plan.index + 1}: {what} failed: {type(err).__name__}: {err}",
-                      plan.names[0], math.nan), logs)
-        return False
-    if not quiet:
-        _reply(conn, ("ok", result), logs)
-    return True
+        return ("error", what, f"worker {plan.index + 1}: {what} failed: {type(err).__name__}: {err}", plan.names[0],
+                math.nan)
 
 
 def _reply(conn, message: tuple, logs: list) -> None:
@@ -655,7 +658,6 @@ class ParallelExecution(ExecutionBase):
         self.conns: list = []
         self._go: list[_Bell] = []  # per worker: rung for each step and after each command (D66)
         self._done: list[_Bell] = []  # per worker: rung by it after each step
-        self._has_message: list = []  # per worker: whether its pipe holds a message (_has_data)
         self.pending: set[int] = set()  # workers owing the answer to a step
         self.local: _Partition | None = None
         self.entries: dict[tuple, Entry] = {}
@@ -684,7 +686,7 @@ class ParallelExecution(ExecutionBase):
                          sorted(fmus), self.algorithm.method, self.algorithm.start, self.algorithm.h,
                          self.log is not None, self.spin)
             mine, theirs = context.Pipe()
-            go, done = context.Semaphore(0), context.Semaphore(0)
+            go, done = (_Bell(context.Semaphore(0), context.Semaphore(0)) for _ in range(2))
             process = context.Process(target=_worker_main, args=(plan, theirs, go, done), daemon=True,
                                       name=f"cosim-worker-{index + 1}")
             # a spawned worker inherits os.environ; a thread count the user set stays
@@ -693,9 +695,8 @@ class ParallelExecution(ExecutionBase):
             theirs.close()
             self.processes.append(process)
             self.conns.append(mine)
-            self._go.append(_Bell(go))
-            self._done.append(_Bell(done))
-            self._has_message.append(_has_data(mine))
+            self._go.append(go)
+            self._done.append(done)
         local = [n for n in self.order if self.owner[n] == MASTER]
         self.local = _Partition(self.structure, local, self.descriptions, self.log)
         self._gather(range(len(self.conns)), "loading the FMUs")
@@ -703,11 +704,11 @@ class ParallelExecution(ExecutionBase):
     def close(self) -> None:
         """Stop every worker (quit byte, then terminate, then kill), free every instance; never raises."""
         for conn, go in zip(self.conns, self._go):
+            go.ring(letter=True)
             try:
                 conn.send_bytes(QUIT)
             except (OSError, ValueError):
                 pass
-            go.ring()
         deadline = wallclock.monotonic() + SHUTDOWN_TIMEOUT
         for process in self.processes:
             process.join(max(0.0, deadline - wallclock.monotonic()))
@@ -721,7 +722,7 @@ class ParallelExecution(ExecutionBase):
         for conn in self.conns:
             conn.close()
         self.processes, self.conns, self.pending = [], [], set()
-        self._go, self._done, self._has_message = [], [], []
+        self._go, self._done = [], []
         if self.local is not None:
             self.local.close()
             self.local = None
@@ -1090,11 +1091,11 @@ class ParallelExecution(ExecutionBase):
     # -- messages --------------------------------------------------------------
     def _send(self, w: int, message: tuple) -> None:
         self._drain()
+        self._go[w].ring(letter=True)  # first: the worker reads the pipe while a large message is written
         try:
             self.conns[w].send_bytes(pickle.dumps(message))
         except (OSError, ValueError):
             raise self._dead(w, f"'{message[0]}'") from None
-        self._go[w].ring()  # the worker finds the message on its pipe
 
     def _ask(self, simulator: str, command: str, *args):
         """One command to the worker owning ``simulator``; its answer (raises its SimulationError)."""
@@ -1124,14 +1125,14 @@ class ParallelExecution(ExecutionBase):
 
     def _step_answers(self, workers: set, what: str):
         """Yield ``(worker, message)`` for the step each of ``workers`` owes, in worker order: once its
-        ``done`` bell rang, the message on its pipe, or ``("ok", None)`` without one (D66); a worker
+        ``done`` bell rang, its letter from the pipe, or ``("ok", None)`` without one (D66); a worker
         that dies first raises WorkerError."""
         for w in sorted(workers):
             process = self.processes[w]
             if not self._done[w].wait(self.spin, lambda: process.exitcode is None):
                 raise self._dead(w, what)
             self.pending.discard(w)
-            if not self._has_message[w]():
+            if not self._done[w].letter():
                 yield w, ("ok", None)
                 continue
             try:

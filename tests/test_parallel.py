@@ -63,6 +63,7 @@ def worker_pids():
         (5, 3, "gauss-seidel", 0.03, None),  # 2 + 2 + 1, exchange every third step
         # experience from 0.2 s: the broadcast counters stop, the gated exchange skips the weights
         (4, 2, "gauss-seidel", 0.01, [0.1, 0.2]),
+        (65, 2, "gauss-seidel", 0.01, None),  # a big formation (33 + 32): its layout outgrows a pipe (D66)
     ],
 )
 def test_results_equal_one_process_byte_for_byte(tmp_path, agents, workers, algorithm, exchange_period, window):

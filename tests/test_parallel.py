@@ -225,6 +225,28 @@ def test_a_worker_dead_before_its_step_is_rung_ends_the_run_with_an_error_naming
     assert_no_workers_left(killed)
 
 
+def test_a_dead_worker_leaves_no_other_worker_s_answer_owed():
+    """With two workers, worker 1 killed in step 5: the run fails naming it, worker 2's answer to that
+    step is read all the same (none is left owed, to be taken later for a command's answer), and a
+    value of worker 2's simulators is answered right after."""
+    form = prepare(ring(6, 3, stop_time=0.1))  # workers: auh1-2 and auh3-4; the master auh5-6
+
+    def kill_worker_1(k, t):
+        if k == 5:
+            os.kill(execution.workers[0].pid, 9)
+            execution.workers[0].join(10)
+
+    with execution_of(form) as execution:
+        execution.initialize()
+        before = execution.value("auh3_plant", "eta[1]")
+        outcome = execution.run(10, kill_worker_1)
+        assert not outcome.completed and outcome.steps == 5
+        assert "worker 1 (auh1_controller .. auh2_plant" in outcome.error and "died" in outcome.error
+        assert execution.pending == set() and execution._rung == {}
+        value = execution.value("auh3_plant", "eta[1]")
+    assert isinstance(value, float) and value != before  # worker 2 stepped: its plant moved
+
+
 def test_a_worker_dead_before_the_run_starts_is_an_outcome_not_an_exception():
     form = prepare(ring(4, 2, stop_time=0.05))
     with execution_of(form) as execution:
@@ -329,12 +351,16 @@ def test_spin_answers_the_readable_connections_or_nothing_after_its_time():
     assert _spin([loud[0]], 0.0) == []  # no spin: the caller blocks at once
 
 
+@pytest.mark.parametrize("timed", [True, False])  # False: macOS's way, napping between tries (D66)
 @pytest.mark.parametrize("spin", [0.0, 0.01])
-def test_a_bell_wakes_its_waiter_once_per_ring_or_reports_the_other_side_gone(spin):
+def test_a_bell_wakes_its_waiter_once_per_ring_or_reports_the_other_side_gone(monkeypatch, spin, timed):
     import threading
     import time
 
+    from orchestrator.master import parallel
     from orchestrator.master.parallel import ALIVE_CHECK, _Bell
+
+    monkeypatch.setattr(parallel, "TIMED_WAIT", timed)
 
     context = multiprocessing.get_context("spawn")
     bell = _Bell(context.Semaphore(0), context.Semaphore(0))
@@ -351,10 +377,12 @@ def test_a_bell_wakes_its_waiter_once_per_ring_or_reports_the_other_side_gone(sp
     started = time.perf_counter()
     assert not bell.wait(spin, gone)  # not rung and the other side is gone: answered, not hung
     assert len(looks) == 1 and looks[0] - started >= ALIVE_CHECK * 0.9
-    later = threading.Timer(3 * ALIVE_CHECK, bell.ring)
+    looks.clear()
+    later = threading.Timer(3.5 * ALIVE_CHECK, bell.ring)
     later.start()
-    assert bell.wait(spin, lambda: True) and not bell.letter()  # rung while blocked, three looks on
+    assert bell.wait(spin, lambda: looks.append(0) or True) and not bell.letter()  # rung while blocked
     later.join()
+    assert 2 <= len(looks) <= 4  # it looked at the other side every ALIVE_CHECK meanwhile
     assert not bell.semaphore.acquire(False)  # nothing left over
 
 

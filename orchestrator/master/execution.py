@@ -280,7 +280,7 @@ class Execution(ExecutionBase):
         self.slaves: dict[str, Slave] = {}
         self.observers: list = []
         self.initialized = False
-        self._observed: list = []  # the blocks asked for after initialize: the observers' (see _start_run)
+        self._observed: dict[int, object] = {}  # the blocks asked for after initialize, the observers' (_start_run)
 
     # -- life cycle ------------------------------------------------------------
     def open(self) -> None:
@@ -337,7 +337,7 @@ class Execution(ExecutionBase):
         at ``t_0`` before the stepping loop's clock starts (:meth:`_start_run`)."""
         block = block_of(self.slaves[simulator], variables, binary, every=every)
         if self.initialized:
-            self._observed.append(block)
+            self._observed[id(block)] = block  # (a block is shared: once)
         return block
 
     def _start_run(self) -> None:
@@ -346,7 +346,7 @@ class Execution(ExecutionBase):
         A failure is kept: the observation of ``t_0`` fails with it, where its own read would have failed."""
         self._read_failure = None
         try:
-            for block in self._observed:
+            for block in self._observed.values():
                 block.get(self.start_time)
         except SimulationError as err:
             self._read_failure = err

@@ -67,6 +67,7 @@ import os
 import pickle
 import select
 import signal
+import sys
 import time as wallclock
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -91,6 +92,11 @@ SHUTDOWN_TIMEOUT = 10.0  # s a worker gets to free its instances after the quit 
 SPIN_TIMEOUT = 0.002
 #: s between two looks at whether the other side of a blocked hand-shake still lives (D66)
 ALIVE_CHECK = 0.05
+#: whether a semaphore wait with a time-out blocks in the kernel: macOS has no ``sem_timedwait``, and
+#: CPython's stand-in sleeps up to 20 ms between tries, so there a blocked wait naps :data:`NAP` between
+#: tries itself (D66)
+TIMED_WAIT = sys.platform != "darwin"
+NAP = 0.0002  # s
 
 
 class _Bell:
@@ -127,9 +133,18 @@ class _Bell:
             while wallclock.perf_counter() < deadline:
                 if acquire(False):
                     return True
-        while not acquire(True, ALIVE_CHECK):
-            if not alive():
-                return acquire(False)
+        if TIMED_WAIT:
+            while not acquire(True, ALIVE_CHECK):
+                if not alive():
+                    return acquire(False)
+            return True
+        look = wallclock.monotonic() + ALIVE_CHECK
+        while not acquire(False):
+            wallclock.sleep(NAP)
+            if wallclock.monotonic() >= look:
+                if not alive():
+                    return acquire(False)
+                look = wallclock.monotonic() + ALIVE_CHECK
         return True
 
 
@@ -529,7 +544,7 @@ def _worker_main(plan: _Plan, conn, go: _Bell, done: _Bell) -> None:
 
 
 def _serve(plan: _Plan, conn, go: _Bell, done: _Bell, state: dict, logs: list) -> None:
-    partition, clock, master = state["partition"], _Clock(), os.getppid()
+    partition, clock, master = state["partition"], _Clock(), multiprocessing.parent_process()
 
     def attach(name, entries, size):
         state["memory"], data = _open_shared(size, name)
@@ -553,8 +568,8 @@ def _serve(plan: _Plan, conn, go: _Bell, done: _Bell, state: dict, logs: list) -
             _reply(conn, answer, logs)
 
     while True:
-        if not go.wait(plan.spin, lambda: os.getppid() == master):
-            return  # the master is gone (this process was handed to another parent)
+        if not go.wait(plan.spin, master.is_alive):
+            return  # the master is gone
         if not go.letter():  # rung without a letter: a step
             step()
             continue
@@ -659,6 +674,7 @@ class ParallelExecution(ExecutionBase):
         self._go: list[_Bell] = []  # per worker: rung for each step and after each command (D66)
         self._done: list[_Bell] = []  # per worker: rung by it after each step
         self.pending: set[int] = set()  # workers owing the answer to a step
+        self._rung: dict[int, bool] = {}  # of those, whose ring was taken: whether a letter is still to be read
         self.local: _Partition | None = None
         self.entries: dict[tuple, Entry] = {}
         self.proxies: list[SharedBlock] = []
@@ -721,7 +737,7 @@ class ParallelExecution(ExecutionBase):
                 process.join(2.0)
         for conn in self.conns:
             conn.close()
-        self.processes, self.conns, self.pending = [], [], set()
+        self.processes, self.conns, self.pending, self._rung = [], [], set(), {}
         self._go, self._done = [], []
         if self.local is not None:
             self.local.close()
@@ -1090,10 +1106,11 @@ class ParallelExecution(ExecutionBase):
 
     # -- messages --------------------------------------------------------------
     def _send(self, w: int, message: tuple) -> None:
+        data = pickle.dumps(message)  # before the ring: a ring with a letter must be followed by it
         self._drain()
         self._go[w].ring(letter=True)  # first: the worker reads the pipe while a large message is written
         try:
-            self.conns[w].send_bytes(pickle.dumps(message))
+            self.conns[w].send_bytes(data)
         except (OSError, ValueError):
             raise self._dead(w, f"'{message[0]}'") from None
 
@@ -1125,21 +1142,33 @@ class ParallelExecution(ExecutionBase):
 
     def _step_answers(self, workers: set, what: str):
         """Yield ``(worker, message)`` for the step each of ``workers`` owes, in worker order: once its
-        ``done`` bell rang, its letter from the pipe, or ``("ok", None)`` without one (D66); a worker
-        that dies first raises WorkerError."""
+        ``done`` bell rang, its letter from the pipe, or ``("ok", None)`` without one (D66). A worker
+        that died is passed over, and the first one's WorkerError raised after every other answer
+        was read: none is left owed, to be taken later for the answer to a command. A ring taken
+        whose letter was not read yet (a Ctrl-C in ``recv_bytes``) stays owed in :attr:`_rung`."""
+        dead = None
         for w in sorted(workers):
-            process = self.processes[w]
-            if not self._done[w].wait(self.spin, lambda: process.exitcode is None):
-                raise self._dead(w, what)
+            if w not in self._rung:
+                process = self.processes[w]
+                if not self._done[w].wait(self.spin, lambda: process.exitcode is None):
+                    self.pending.discard(w)
+                    dead = dead or self._dead(w, what)
+                    continue
+                self._rung[w] = self._done[w].letter()
+            message = ("ok", None)
+            if self._rung[w]:
+                try:
+                    message = self._message(self.conns[w].recv_bytes())
+                except (EOFError, OSError):
+                    message = None
+            del self._rung[w]
             self.pending.discard(w)
-            if not self._done[w].letter():
-                yield w, ("ok", None)
+            if message is None:
+                dead = dead or self._dead(w, what)
                 continue
-            try:
-                data = self.conns[w].recv_bytes()
-            except (EOFError, OSError):
-                raise self._dead(w, what) from None
-            yield w, self._message(data)
+            yield w, message
+        if dead is not None:
+            raise dead
 
     def _answers(self, workers: set, what: str):
         """Yield ``(worker, message)`` as the answers to a command arrive; a worker that dies raises

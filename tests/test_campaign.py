@@ -634,3 +634,35 @@ def test_every_case_is_in_one_dask_task_group(case_id):
     keys = {campaign.task_key(case_id, "0123456789abcdef", attempt) for attempt in (1, 2)}
     assert len(keys) == 2  # a retry never finds the dead attempt's key
     assert {key_split(k) for k in keys} == {"run_case"}
+
+
+@pytest.mark.parametrize("message, cause, dropped", [
+    ("Failed to communicate with scheduler during heartbeat.", "closed", True),  # dask/distributed#7105
+    ("Failed to communicate with scheduler during heartbeat.", "other", False),  # a real failure is kept
+    ("Failed to communicate with scheduler during heartbeat.", None, False),
+    ("Some other worker error", "closed", False),
+])
+def test_the_local_workers_drop_only_the_heartbeat_error_of_a_closed_scheduler(message, cause, dropped):
+    import logging
+    import sys as _sys
+
+    from distributed.comm.core import CommClosedError
+
+    from orchestrator.campaigns.worker_setup import SchedulerGone, quiet_scheduler_gone
+
+    def record():
+        error = {"closed": CommClosedError("in <TCP (closed)>: Stream is closed"), "other": OSError("timed out"),
+                 None: None}[cause]
+        if error is None:
+            return logging.LogRecord("distributed.worker", logging.ERROR, __file__, 1, message, (), None)
+        try:
+            raise error
+        except Exception:
+            return logging.LogRecord("distributed.worker", logging.ERROR, __file__, 1, message, (), _sys.exc_info())
+
+    assert SchedulerGone().filter(record()) is not dropped
+    logger = logging.getLogger("test_worker_setup_quiet")
+    quiet_scheduler_gone(logger)
+    quiet_scheduler_gone(logger)  # once
+    assert sum(isinstance(f, SchedulerGone) for f in logger.filters) == 1
+    assert bool(logger.filter(record())) is not dropped  # (a record or False since Python 3.12)

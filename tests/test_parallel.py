@@ -409,6 +409,65 @@ def test_a_letter_larger_than_the_pipe_flows_while_it_is_written():
     assert not sender.is_alive()
 
 
+def test_a_worker_s_step_letter_larger_than_the_pipe_reaches_the_master():
+    """The worker's own loop (served in a thread here): a step whose FMU logs are 4 MB rings done with a
+    letter first and writes them while the master reads; then the quit byte ends the loop."""
+    import pickle
+    import threading
+    import time
+
+    from orchestrator.master.parallel import QUIT, _Bell, _Plan, _serve
+
+    context = multiprocessing.get_context("spawn")
+    go, done = (_Bell(context.Semaphore(0), context.Semaphore(0)) for _ in range(2))
+    master_end, worker_end = context.Pipe()
+    logs, text = [], "x" * 4_000_000
+
+    class LoudPartition:  # an FMU that logs 4 MB in a step
+        def step(self, method, k, t, h):
+            logs.append(("auh1_plant", 0, text))
+
+        def publish(self, k, t, flush=False):
+            pass
+
+    plan = _Plan(0, ["auh1_plant"], None, [], "gauss-seidel", 0.0, 0.01, True)
+    state = {"partition": LoudPartition(), "memory": None}
+    worker = threading.Thread(target=_serve, args=(plan, worker_end, go, done, state, logs), daemon=True)
+    worker.start()
+    go.ring()  # a step
+    deadline = time.monotonic() + 10  # a worker that wrote before it rang blocks: fail, do not hang
+    assert done.wait(0.0, lambda: time.monotonic() < deadline) and done.letter()
+    answer = pickle.loads(master_end.recv_bytes())
+    assert answer[0] == "ok" and answer[-1] == [("auh1_plant", 0, text)]
+    go.ring(letter=True)
+    master_end.send_bytes(QUIT)
+    worker.join(10)
+    assert not worker.is_alive() and logs == []
+
+
+def _write_a_long_letter(conn):
+    conn.send_bytes(b"x" * 4_000_000)  # blocks until the other end reads it
+
+
+def test_closing_reads_what_a_worker_still_writes_so_that_it_ends_by_itself():
+    """close() joins each worker reading its pipe: one blocked writing a letter larger than the pipe
+    (a step's logs when the run was interrupted) finishes it and ends with exit code 0 at once,
+    instead of being terminated after SHUTDOWN_TIMEOUT."""
+    import time
+
+    from orchestrator.master.parallel import SHUTDOWN_TIMEOUT, _join_reading
+
+    context = multiprocessing.get_context("spawn")
+    mine, theirs = context.Pipe()
+    process = context.Process(target=_write_a_long_letter, args=(theirs,), daemon=True)
+    process.start()
+    theirs.close()
+    started = time.monotonic()
+    _join_reading(process, mine, started + SHUTDOWN_TIMEOUT)
+    assert process.exitcode == 0 and time.monotonic() - started < SHUTDOWN_TIMEOUT / 2
+    mine.close()
+
+
 def _master_script(path, body: str):
     """A script at ``path`` that opens and initializes a 2-process ring of 4 AUHs, then runs ``body``
     (indented by 8 spaces) with ``execution`` (for tests that need a master in a process of its own)."""

@@ -544,7 +544,8 @@ def _worker_main(plan: _Plan, conn, go: _Bell, done: _Bell) -> None:
 
 
 def _serve(plan: _Plan, conn, go: _Bell, done: _Bell, state: dict, logs: list) -> None:
-    partition, clock, master = state["partition"], _Clock(), multiprocessing.parent_process()
+    partition, clock, parent = state["partition"], _Clock(), multiprocessing.parent_process()
+    master_alive = parent.is_alive if parent is not None else (lambda: True)  # (None: served in-process, tests)
 
     def attach(name, entries, size):
         state["memory"], data = _open_shared(size, name)
@@ -568,7 +569,7 @@ def _serve(plan: _Plan, conn, go: _Bell, done: _Bell, state: dict, logs: list) -
             _reply(conn, answer, logs)
 
     while True:
-        if not go.wait(plan.spin, master.is_alive):
+        if not go.wait(plan.spin, master_alive):
             return  # the master is gone
         if not go.letter():  # rung without a letter: a step
             step()
@@ -726,8 +727,8 @@ class ParallelExecution(ExecutionBase):
             except (OSError, ValueError):
                 pass
         deadline = wallclock.monotonic() + SHUTDOWN_TIMEOUT
-        for process in self.processes:
-            process.join(max(0.0, deadline - wallclock.monotonic()))
+        for process, conn in zip(self.processes, self.conns):
+            _join_reading(process, conn, deadline)
         for process in self.processes:
             if process.is_alive():
                 process.terminate()
@@ -1203,6 +1204,22 @@ class ParallelExecution(ExecutionBase):
         self.failure = f"worker {w + 1} died"
         return WorkerError(f"worker {w + 1} ({names[0]} .. {names[-1]}, pid {process.pid}) died"
                            f"{'' if code is None else f' with exit code {code}'} during {what}", names[0], math.nan)
+
+
+def _join_reading(process, conn, deadline: float) -> None:
+    """Join ``process`` until ``deadline`` (``time.monotonic`` s), reading and dropping what it still
+    writes on ``conn`` meanwhile: a worker that is writing a step's letter larger than the pipe holds
+    when its execution closes finishes the letter and ends, instead of being terminated."""
+    while process.is_alive():
+        left = deadline - wallclock.monotonic()
+        if left <= 0:
+            return
+        try:
+            if conn in wait([conn, process.sentinel], left):
+                conn.recv_bytes()
+        except (EOFError, OSError):  # its end of the pipe is closed: it is ending
+            process.join(max(0.0, deadline - wallclock.monotonic()))
+            return
 
 
 def assign_owners(structure: SystemStructure, order: list[str], partition) -> dict[str, int]:

@@ -231,6 +231,15 @@ class ExecutionBase:
     #: a read of the observers' blocks ahead of their observation that failed: the observation fails with it
     _read_failure: SimulationError | None = None
 
+    def _read_ahead_of(self, blocks, t: float) -> None:
+        """Read ``blocks`` at ``t`` (s) ahead of the observers, who then find them read (a block is read
+        once per version); a failure is kept in :attr:`_read_failure` for their observation."""
+        try:
+            for block in blocks:
+                block.get(t)
+        except SimulationError as err:
+            self._read_failure = err
+
     def _raise_read_failure(self) -> None:
         if self._read_failure is not None:
             failure, self._read_failure = self._read_failure, None
@@ -345,11 +354,7 @@ class Execution(ExecutionBase):
         first reads are the checked ones (D61), which belong to the start of a run, not to its stepping.
         A failure is kept: the observation of ``t_0`` fails with it, where its own read would have failed."""
         self._read_failure = None
-        try:
-            for block in self._observed.values():
-                block.get(self.start_time)
-        except SimulationError as err:
-            self._read_failure = err
+        self._read_ahead_of(self._observed.values(), self.start_time)
 
     def _recheck(self, t: float) -> None:
         for slave in self.slaves.values():

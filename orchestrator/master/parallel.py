@@ -133,18 +133,21 @@ class _Bell:
             while wallclock.perf_counter() < deadline:
                 if acquire(False):
                     return True
+        while not self._acquire_within(ALIVE_CHECK):
+            if not alive():
+                return acquire(False)
+        return True
+
+    def _acquire_within(self, seconds: float) -> bool:
+        """A ring within ``seconds``, blocked in the kernel (:data:`TIMED_WAIT`) or napping :data:`NAP`
+        between tries."""
         if TIMED_WAIT:
-            while not acquire(True, ALIVE_CHECK):
-                if not alive():
-                    return acquire(False)
-            return True
-        look = wallclock.monotonic() + ALIVE_CHECK
-        while not acquire(False):
+            return self.semaphore.acquire(True, seconds)
+        deadline = wallclock.monotonic() + seconds
+        while not self.semaphore.acquire(False):
+            if wallclock.monotonic() >= deadline:
+                return False
             wallclock.sleep(NAP)
-            if wallclock.monotonic() >= look:
-                if not alive():
-                    return acquire(False)
-                look = wallclock.monotonic() + ALIVE_CHECK
         return True
 
 
@@ -897,11 +900,7 @@ class ParallelExecution(ExecutionBase):
         (they publish theirs at the end of their step): the observers, deferred into step ``k``, find
         them read (a block is read once per version). A failure is kept: the observation at ``t``
         fails with it once step ``k - 1`` is complete (:meth:`_observe`), where one process fails."""
-        try:
-            for block in self._observed.due(k):
-                block.get(t)
-        except SimulationError as err:
-            self._read_failure = err
+        self._read_ahead_of(self._observed.due(k), t)
 
     def _step(self, k: int) -> None:
         """Macro step ``k`` over every process (see the module docstring)."""

@@ -223,13 +223,15 @@ def _seconds(flag: str, value: float | None) -> float | None:
     return value
 
 
-def _override(flag: str, value: float, apply):
-    """``apply(value)``, a scenario rebuilt with a flag's value; its errors name the flag."""
+def _override(flag: str, value: float, apply, replaces: str):
+    """``apply(value)``, a scenario rebuilt with a flag's value for the field ``replaces``; its errors
+    name the flag, and the scenario's field that no longer fits when it is another one."""
     try:
         return apply(value)
     except ScenarioError as err:
-        field = f" (it replaces {err.field})" if err.field else ""
-        raise InputError(f"{flag} {value:g}: {err.detail}{field}") from None
+        if err.field and err.field != replaces:
+            raise InputError(f"{flag} {value:g}: with it, {err.field}: {err.detail}") from None
+        raise InputError(f"{flag} {value:g}: {err.detail} (it replaces {replaces})") from None
 
 
 def cmd_build(args) -> int:
@@ -289,9 +291,9 @@ def cmd_run(args) -> int:
                          "[simulation] (step_size, algorithm)")
     scenario = load_scenario(args.scenario)
     if _seconds("--stop-time", args.stop_time) is not None:
-        scenario = _override("--stop-time", args.stop_time, scenario.with_stop_time)
+        scenario = _override("--stop-time", args.stop_time, scenario.with_stop_time, "simulation.stop_time")
     if args.workers is not None:
-        scenario = _override("--workers", args.workers, scenario.with_workers)
+        scenario = _override("--workers", args.workers, scenario.with_workers, "simulation.workers")
     print(f"{scenario.name}: {len(scenario.agents)} AUHs, {scenario.stop_time - scenario.start_time:g} s at "
           f"{scenario.step_size:g} s ({scenario.algorithm})", file=sys.stderr)
     result = run_scenario(scenario, args.out, progress=Progress(scenario.start_time, scenario.stop_time),
@@ -369,7 +371,7 @@ def cmd_export(args) -> int:
         def with_step(h):
             return with_overrides(scenario, {"simulation.step_size": h, "simulation.exchange_period": h})
 
-        scenario = _override("--step-size", args.step_size, with_step)
+        scenario = _override("--step-size", args.step_size, with_step, "simulation.step_size")
     if args.format == "ssp":  # one file, replaced atomically by the export
         print(export_scenario(scenario, args.format, out))
         return EXIT_OK

@@ -108,9 +108,9 @@ class FmuLog:
 
 def execution_of(form: Formation, log=None):
     """The execution of a formation: one process, or :class:`ParallelExecution` over
-    ``scenario.workers`` processes (the same numbers): this one, which steps the last (smallest)
-    block of agents besides the leader, the observers and the functions, and ``workers - 1``
-    spawned workers (docs/deviations.md D50)."""
+    ``scenario.workers`` processes (the same numbers): this one, which steps the last block of agents
+    (:meth:`Formation.partition`: smaller by its own work) besides the leader, the observers and the
+    functions, and ``workers - 1`` spawned workers (docs/deviations.md D50, D67)."""
     workers = form.scenario.workers
     if workers > 1:
         from .master.parallel import ParallelExecution

@@ -262,7 +262,7 @@ COMMANDS = [  # (id, argv builder, exit code, expected message)
     ("export step-size nan", cli("export", "{root}/good.toml", "--format", "osp", "--out", "{root}/new", "--step-size", "nan"), 2,
      r"--step-size: nan"),
     ("export step-size not a divisor", cli("export", "{root}/good.toml", "--format", "osp", "--out", "{root}/new", "--step-size", "0.003"), 2,
-     r"--step-size 0.003: .*whole number of steps .*\(it replaces simulation\.\w+\)"),
+     r"--step-size 0.003: with it, simulation\.stop_time: .*whole number of steps of step_size = 0\.003 s"),
     ("export trap: paper at 0.01 s", cli("export", str(PAPER), "--format", "osp", "--out", "{root}/new"), 2,
      r"--step-size: paper_lozenge is stepped Gauss-Seidel at 0.01 s.*add --step-size 0.005"),
     ("export trap: paper at an unsafe --step-size", cli("export", str(PAPER), "--format", "ssp", "--out", "{root}/new.ssp",

@@ -20,6 +20,7 @@ from numpy.testing import assert_allclose, assert_array_equal
 from conftest import ROOT
 from orchestrator.cli import main
 from orchestrator.formation.scenario import ScenarioError, parse_scenario
+from orchestrator.formation.structure import MASTER_WORK, master_share
 from orchestrator.master.parallel import MASTER, SPIN_TIMEOUT, assign_owners, check_partition
 from orchestrator.master.slave import BinaryBlock
 from orchestrator.master.structure import Connection, Simulator, StructureError, SystemStructure
@@ -54,23 +55,26 @@ def worker_pids():
 
 
 @pytest.mark.parametrize(
-    "agents, workers, algorithm, exchange_period, window",
+    "agents, workers, algorithm, exchange_period, window, master_agents",
     [
-        (4, 2, "gauss-seidel", 0.01, None),  # the paper's size, even split
-        (4, 2, "jacobi", 0.01, None),
-        (5, 2, "gauss-seidel", 0.01, None),  # uneven split: 3 + 2 agents
-        (5, 2, "jacobi", 0.01, None),
-        (5, 3, "gauss-seidel", 0.03, None),  # 2 + 2 + 1, exchange every third step
+        (4, 2, "gauss-seidel", 0.01, None, None),  # the paper's size, even split
+        (4, 2, "jacobi", 0.01, None, None),
+        (5, 2, "gauss-seidel", 0.01, None, None),  # uneven split: 3 + 2 agents
+        (5, 2, "jacobi", 0.01, None, None),
+        (5, 3, "gauss-seidel", 0.03, None, None),  # 2 + 2 + 1, exchange every third step
         # experience from 0.2 s: the broadcast counters stop, the gated exchange skips the weights
-        (4, 2, "gauss-seidel", 0.01, [0.1, 0.2]),
-        (65, 2, "gauss-seidel", 0.01, None),  # a big formation (33 + 32): its layout outgrows a pipe (D66)
+        (4, 2, "gauss-seidel", 0.01, [0.1, 0.2], None),
+        (6, 3, "gauss-seidel", 0.01, None, 3),  # the scenario's share for the master: 2 + 1 + 3
+        (65, 2, "gauss-seidel", 0.01, None, None),  # a big formation (36 + 29): its layout outgrows a pipe (D66)
     ],
 )
-def test_results_equal_one_process_byte_for_byte(tmp_path, agents, workers, algorithm, exchange_period, window):
+def test_results_equal_one_process_byte_for_byte(tmp_path, agents, workers, algorithm, exchange_period, window,
+                                                master_agents):
     runs = {}
     learning = {"window": window} if window else None
+    share = {"master_agents": master_agents} if master_agents else {}
     for k in (1, workers):
-        runs[k] = run_scenario(ring(agents, k, algorithm, learning=learning, exchange_period=exchange_period),
+        runs[k] = run_scenario(ring(agents, k, algorithm, learning=learning, exchange_period=exchange_period, **share),
                                tmp_path / f"w{k}")
         assert runs[k].complete, runs[k].outcome.error
     one, many = runs[1], runs[workers]
@@ -229,7 +233,7 @@ def test_a_dead_worker_leaves_no_other_worker_s_answer_owed():
     """With two workers, worker 1 killed in step 5: the run fails naming it, worker 2's answer to that
     step is read all the same (none is left owed, to be taken later for a command's answer), and a
     value of worker 2's simulators is answered right after."""
-    form = prepare(ring(6, 3, stop_time=0.1))  # workers: auh1-2 and auh3-4; the master auh5-6
+    form = prepare(ring(6, 3, stop_time=0.1, master_agents=2))  # workers: auh1-2 and auh3-4; the master auh5-6
 
     def kill_worker_1(k, t):
         if k == 5:
@@ -683,21 +687,39 @@ def test_stop_ends_cleanly_with_the_same_table_and_no_worker_left(tmp_path, stop
 
 
 @pytest.mark.parametrize(
-    "agents, workers, blocks",
+    "agents, workers, master_agents, blocks",
     [
-        (4, 2, [[1, 2], [3, 4]]),
-        (5, 2, [[1, 2, 3], [4, 5]]),
-        (5, 3, [[1, 2], [3, 4], [5]]),
-        (4, 4, [[1], [2], [3], [4]]),
+        (4, 2, None, [[1, 2], [3, 4]]),
+        (5, 2, None, [[1, 2, 3], [4, 5]]),
+        (5, 3, None, [[1, 2], [3, 4], [5]]),
+        (4, 4, None, [[1], [2], [3], [4]]),
+        (16, 2, None, [list(range(1, 10)), list(range(10, 17))]),  # the master's own work: one agent less
+        (64, 2, None, [list(range(1, 36)), list(range(36, 65))]),
+        (16, 3, None, [list(range(1, 7)), list(range(7, 13)), list(range(13, 17))]),
+        (16, 2, 8, [list(range(1, 9)), list(range(9, 17))]),  # as the scenario says
+        (6, 3, 3, [[1, 2], [3], [4, 5, 6]]),
+        (4, 1, 2, [[1, 2, 3, 4]]),  # one process steps them all
     ],
 )
-def test_the_formation_assigns_agents_in_contiguous_blocks(agents, workers, blocks):
-    form = prepare(ring(agents, workers))
+def test_the_formation_assigns_agents_in_contiguous_blocks(agents, workers, master_agents, blocks):
+    form = prepare(ring(agents, workers, master_agents=master_agents) if master_agents else ring(agents, workers))
     expected = [[n for i in block for n in (f"auh{i}_controller", f"auh{i}_plant")] for block in blocks]
     assert form.partition(workers) == expected
     owner = assign_owners(form.structure, [s.name for s in form.structure.simulators], expected)
     assert owner["leader"] == MASTER
     check_partition(form.structure, [s.name for s in form.structure.simulators], owner)  # accepted
+
+
+@pytest.mark.parametrize("agents, workers", [(n, k) for n in (2, 3, 4, 5, 8, 16, 17, 33, 64, 65, 128, 256)
+                                             for k in (2, 3, 4) if k <= n])
+def test_the_master_s_share_balances_its_own_work_against_a_worker_s(agents, workers):
+    """The share is the whole number of agents that brings the master's step, its agents plus its own work
+    (MASTER_WORK, in agent steps), closest to a worker's (its agents), found here by trying every one."""
+    extra = MASTER_WORK[0] + MASTER_WORK[1] * agents
+    candidates = range(1, agents - (workers - 1) + 1)
+    best = min(candidates, key=lambda m: (abs(m + extra - (agents - m) / (workers - 1)), m))
+    assert master_share(agents, workers) == best
+    assert master_share(agents, 1) == agents
 
 
 def _pair_structure():
@@ -743,6 +765,40 @@ def test_the_workers_field_is_validated(workers, message):
     with pytest.raises(ScenarioError) as err:
         parse_scenario(raw, ROOT / "scenarios" / "paper_lozenge.toml")
     assert message in str(err.value)
+
+
+@pytest.mark.parametrize(
+    "workers, master_agents, message",
+    [
+        (2, 0, "simulation.master_agents: must be a whole number from 1 to 3 (the 4 agents less one for the worker), got 0"),
+        (2, 4, "simulation.master_agents: must be a whole number from 1 to 3 (the 4 agents less one for the worker), got 4"),
+        (3, 3, "simulation.master_agents: must be a whole number from 1 to 2 (the 4 agents less one for each of the 2 "
+               "workers), got 3"),
+        (2, 1.5, "simulation.master_agents: must be a whole number from 1 to 3"),
+        (1, 5, "simulation.master_agents: must be a whole number from 1 to 4, got 5"),
+        (2, "all", "simulation.master_agents: expected a number, got 'all'"),
+    ],
+)
+def test_the_master_agents_field_is_validated(workers, master_agents, message):
+    raw = ring(4, workers).raw
+    raw["simulation"]["master_agents"] = master_agents
+    with pytest.raises(ScenarioError) as err:
+        parse_scenario(raw, ROOT / "scenarios" / "paper_lozenge.toml")
+    assert message in str(err.value)
+
+
+def test_a_workers_override_checks_master_agents_again(tmp_path, capsys):
+    """master_agents = 3 suits 2 workers of 4 agents, not 4: the run stops with exit code 2 before it starts."""
+    raw = ring(4, 2).raw
+    raw["simulation"]["master_agents"] = 3
+    path = tmp_path / "s.toml"
+    path.write_text(tomlw.dumps(raw))
+    code = main(["run", str(path), "--out", str(tmp_path / "x"), "--workers", "4"])
+    err = capsys.readouterr().err
+    assert code == 2 and "Traceback" not in err
+    assert "--workers 4: with it, simulation.master_agents: must be a whole number from 1 to 1 (the 4 agents less one " \
+           "for each of the 3 workers), got 3" in err
+    assert not (tmp_path / "x").exists()
 
 
 @pytest.mark.parametrize("flag, message", [

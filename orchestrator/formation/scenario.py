@@ -88,6 +88,7 @@ class Scenario:
     raw: dict
     network: "NetworkSpec | None" = None  # orchestrator.formation.network; None: an ideal network
     workers: int = 1  # processes stepping the agents (orchestrator.master.parallel); never changes the numbers
+    master_agents: int | None = None  # agents the master steps itself when workers > 1 (None: structure.master_share)
 
     @property
     def steps(self) -> int:
@@ -105,7 +106,8 @@ class Scenario:
     def hash(self) -> str:
         """SHA-256 of the scenario's canonical content (after overrides)."""
         raw = copy.deepcopy(self.raw)
-        raw.get("simulation", {}).pop("workers", None)  # how it runs, not what: the same numbers
+        for how in ("workers", "master_agents"):  # how it runs, not what: the same numbers
+            raw.get("simulation", {}).pop(how, None)
         text = json.dumps(raw, sort_keys=True, default=str)
         return hashlib.sha256(text.encode()).hexdigest()
 
@@ -332,6 +334,7 @@ def parse_scenario(raw: dict, source: Path | None = None) -> Scenario:
         raise sim.error("stop_time", f"(stop_time - start_time) / step_size = {steps} steps is more than the "
                                      f"{MAX_STEPS} a run may have; shorten the run or raise step_size")
     workers = sim.get("workers", float, 1.0)
+    master_agents = sim.get("master_agents", float, None)
     sim.finish()
 
     fmus_table = top.table("fmus")
@@ -410,6 +413,8 @@ def parse_scenario(raw: dict, source: Path | None = None) -> Scenario:
     if workers != int(workers) or not 1 <= workers <= len(agents):
         raise sim.error("workers", f"must be a whole number from 1 to the number of agents ({len(agents)}), "
                                    f"got {workers:g}")
+    if master_agents is not None and (problem := master_agents_problem(master_agents, int(workers), len(agents))):
+        raise sim.error("master_agents", problem)
     if {**controller, **learned}.get("learning") == "experience" or any(
         a.controller_parameters.get("learning") == "experience" for a in agents
     ):
@@ -468,7 +473,20 @@ def parse_scenario(raw: dict, source: Path | None = None) -> Scenario:
         raw=raw,
         network=network,
         workers=int(workers),
+        master_agents=None if master_agents is None else int(master_agents),
     )
+
+
+def master_agents_problem(value: float, workers: int, agents: int) -> str | None:
+    """What is wrong with ``simulation.master_agents = value`` for ``workers`` processes and ``agents``
+    agents (None: nothing): a whole number from 1 to the agents less one per worker; with
+    ``workers = 1``, where it has no use, up to all of them, so that a sweep over ``workers`` can keep it."""
+    top = agents - (workers - 1)
+    if value == int(value) and 1 <= value <= top:
+        return None
+    less = {1: "", 2: f" (the {agents} agents less one for the worker)"}.get(
+        workers, f" (the {agents} agents less one for each of the {workers - 1} workers)")
+    return f"must be a whole number from 1 to {top}{less}, got {value:g}"
 
 
 def _multiple(table: _Table, key: str, value: float, h: float, what: str) -> None:

@@ -42,7 +42,7 @@ from ..master.functions import AdjacencySum
 from ..master.structure import Connection, FunctionInput, FunctionOutput, Simulator, SystemStructure
 from .monitor import TrackingMonitor
 from .network import CommunicationMonitor, NetworkExchange, network_summary
-from .scenario import Scenario, ScenarioError
+from .scenario import Scenario, ScenarioError, master_agents_problem
 
 DOF = 6
 EXCHANGE = "weight_exchange"
@@ -101,6 +101,31 @@ def weight_ports(nodes: int) -> tuple[list[str], list[str]]:
     return [f"W_hat[{i}]" for i in idx], [f"W_sum[{i}]" for i in idx]
 
 
+#: The parallel master's own work in a step besides its agents' (the leader, the observers and the
+#: recorder, the weight exchange's bookkeeping), in agent steps: ``MASTER_WORK[0] + MASTER_WORK[1] * N``
+#: for ``N`` agents, measured with the paper's settings on 2 processes (0.78 at N = 4, 1.94 at 16,
+#: 5.95 at 64; docs/deviations.md D67)
+MASTER_WORK = (0.43, 0.086)
+
+
+def master_share(agents: int, workers: int) -> int:
+    """How many of ``agents`` the master of ``workers`` processes steps itself, so that it finishes its
+    share of a step when the workers finish theirs: ``m`` with ``m + e = (agents - m) / (workers - 1)``,
+    ``e`` the master's own work in agent steps (:data:`MASTER_WORK`), rounded half up and kept from
+    1 to ``agents - (workers - 1)`` (every worker steps one agent at least). One process steps them all."""
+    if workers == 1:
+        return agents
+    extra = MASTER_WORK[0] + MASTER_WORK[1] * agents
+    share = math.floor((agents - (workers - 1) * extra) / workers + 0.5)
+    return min(max(share, 1), agents - (workers - 1))
+
+
+def _even_split(n: int, parts: int) -> list[int]:
+    """``n`` in ``parts`` sizes that differ by at most one, the larger first."""
+    size, extra = divmod(n, parts)
+    return [size + (1 if i < extra else 0) for i in range(parts)]
+
+
 @dataclass
 class AgentInstances:
     name: str
@@ -136,19 +161,25 @@ class Formation:
         return FixedStepAlgorithm(s.step_size, s.algorithm, s.start_time, [x.name for x in self.structure.simulators])
 
     def partition(self, workers: int) -> list[list[str]]:
-        """The simulators of each of ``workers`` processes: the agents in contiguous blocks (sizes
-        differ by at most one, the larger first), each agent's controller and plant together; the
-        leader stays in the master. Contiguous blocks keep the Gauss-Seidel order within a worker and
-        make every connection between processes one from the leader, which steps last (docs/deviations.md, D50)."""
+        """The simulators of each of ``workers`` processes, the master's last: the agents in contiguous
+        blocks, each agent's controller and plant together; the leader stays in the master. The master
+        steps ``scenario.master_agents`` agents, by default :func:`master_share`'s, and the other
+        processes the rest (sizes differ by at most one, the larger first). Contiguous blocks keep the
+        Gauss-Seidel order within a worker and make every connection between processes one from the
+        leader, which steps last (docs/deviations.md, D50 and D67)."""
         n = len(self.agents)
         if not 1 <= workers <= n:
             raise ScenarioError(f"simulation.workers: must be from 1 to the number of agents ({n}), got {workers}")
-        size, extra = divmod(n, workers)
+        own = self.scenario.master_agents
+        if own is None or workers == 1:
+            own = master_share(n, workers)
+        elif problem := master_agents_problem(own, workers, n):
+            raise ScenarioError(f"simulation.master_agents: {problem}")
+        sizes = (_even_split(n - own, workers - 1) if workers > 1 else []) + [own]
         blocks, start = [], 0
-        for w in range(workers):
-            stop = start + size + (1 if w < extra else 0)
-            blocks.append([name for a in self.agents[start:stop] for name in (a.controller, a.plant)])
-            start = stop
+        for size in sizes:
+            blocks.append([name for a in self.agents[start:start + size] for name in (a.controller, a.plant)])
+            start += size
         return blocks
 
     def recorded(self, execution) -> list[tuple]:

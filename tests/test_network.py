@@ -275,10 +275,22 @@ def test_counters_balance():
         ([[3.0, 4.0], [0.0, 0.0], [0.0, 0.0]], 2.0),  # mean (1, 4/3), |.| = 5/3; auh1 is (2, 8/3) away: 10/3
         ([[0.0, 0.0], [0.0, 0.0]], 0.0),
         ([[1.0, 0.0], [-1.0, 0.0]], math.inf),  # the mean is zero, the weights are not
+        ([[1e200, 0.0], [3e200, 0.0]], 0.5),  # squares beyond float64: the norms that scale
+        ([[1e-200, 0.0], [3e-200, 0.0]], 0.5),  # squares below the smallest float64
     ],
 )
 def test_consensus_error_against_a_hand_computation(W, expected):
     assert consensus_error(np.array(W)) == pytest.approx(expected, rel=1e-14)
+
+
+def test_consensus_error_equals_the_definition_on_a_formation_s_weights():
+    """16 AUHs of 6 x 200 weights: the largest distance from the mean over the mean's norm, each norm a
+    correctly rounded sum of squares (math.fsum) taken one AUH at a time."""
+    W = np.random.default_rng(12).normal(1.0, 0.3, size=(16, 6, 200))
+    mean = [math.fsum(W[:, j, k]) / 16 for j in range(6) for k in range(200)]
+    rows = W.reshape(16, -1)
+    spread = max(math.sqrt(math.fsum((x - m) ** 2 for x, m in zip(row, mean))) for row in rows)
+    assert consensus_error(W) == pytest.approx(spread / math.sqrt(math.fsum(m * m for m in mean)), rel=1e-13)
 
 
 def test_consensus_error_takes_matrices_per_agent():

@@ -465,9 +465,13 @@ def consensus_error(W: np.ndarray) -> float:
     their mean is zero.
     """
     W = np.asarray(W, dtype=float).reshape(len(W), -1)
+    peak = float(np.abs(W).max()) if W.size else 0.0
+    if not 1e-100 < peak < 1e100 and 0.0 < peak < math.inf:  # the ratio does not depend on the scale,
+        W = W / peak  # the squares below do: they would overflow to inf or underflow to 0
     mean = W.mean(axis=0)
-    spread = max(float(np.linalg.norm(w - mean)) for w in W)
-    scale = float(np.linalg.norm(mean))
+    deviation = W - mean
+    # the squared norms of all rows in one call (a row's norm at a time cost twice as much at 16 x 1,200)
+    spread, scale = math.sqrt(np.einsum("ij,ij->i", deviation, deviation).max()), math.sqrt(mean @ mean)
     if scale == 0.0:
         return 0.0 if spread == 0.0 else math.inf
     return spread / scale

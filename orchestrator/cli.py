@@ -223,15 +223,15 @@ def _seconds(flag: str, value: float | None) -> float | None:
     return value
 
 
-def _override(flag: str, value: float, apply, replaces: str):
-    """``apply(value)``, a scenario rebuilt with a flag's value for the field ``replaces``; its errors
+def _override(flag: str, value: float, apply, *replaces: str):
+    """``apply(value)``, a scenario rebuilt with a flag's value for the fields ``replaces``; its errors
     name the flag, and the scenario's field that no longer fits when it is another one."""
     try:
         return apply(value)
     except ScenarioError as err:
-        if err.field and err.field != replaces:
+        if err.field and err.field not in replaces:
             raise InputError(f"{flag} {value:g}: with it, {err.field}: {err.detail}") from None
-        raise InputError(f"{flag} {value:g}: {err.detail} (it replaces {replaces})") from None
+        raise InputError(f"{flag} {value:g}: {err.detail} (it replaces {err.field or replaces[0]})") from None
 
 
 def cmd_build(args) -> int:
@@ -371,7 +371,7 @@ def cmd_export(args) -> int:
         def with_step(h):
             return with_overrides(scenario, {"simulation.step_size": h, "simulation.exchange_period": h})
 
-        scenario = _override("--step-size", args.step_size, with_step, "simulation.step_size")
+        scenario = _override("--step-size", args.step_size, with_step, "simulation.step_size", "simulation.exchange_period")
     if args.format == "ssp":  # one file, replaced atomically by the export
         print(export_scenario(scenario, args.format, out))
         return EXIT_OK

@@ -21,8 +21,10 @@ from conftest import ROOT
 from orchestrator.cli import main
 from orchestrator.formation.scenario import ScenarioError, parse_scenario
 from orchestrator.formation.structure import MASTER_WORK, master_share
-from orchestrator.master.parallel import MASTER, SPIN_TIMEOUT, assign_owners, check_partition
-from orchestrator.master.slave import BinaryBlock
+from orchestrator.master.algorithm import _FunctionInput, _FunctionOutput
+from orchestrator.master.parallel import (MASTER, SPIN_TIMEOUT, Entry, SharedBlock, SharedInteger, _Clock, _SharedTransfers,
+                                          assign_owners, check_partition)
+from orchestrator.master.slave import BinaryBlock, SimulationError
 from orchestrator.master.structure import Connection, Simulator, StructureError, SystemStructure
 from orchestrator.runner import execution_of, prepare, run_scenario
 
@@ -74,8 +76,8 @@ def test_results_equal_one_process_byte_for_byte(tmp_path, agents, workers, algo
     learning = {"window": window} if window else None
     share = {"master_agents": master_agents} if master_agents else {}
     for k in (1, workers):
-        runs[k] = run_scenario(ring(agents, k, algorithm, learning=learning, exchange_period=exchange_period, **share),
-                               tmp_path / f"w{k}")
+        runs[k] = run_scenario(ring(agents, k, algorithm, learning=learning, exchange_period=exchange_period,
+                                    **(share if k > 1 else {})), tmp_path / f"w{k}")
         assert runs[k].complete, runs[k].outcome.error
     one, many = runs[1], runs[workers]
     # 0.35 s: output rows at 0, 0.1, 0.2, 0.3 and the last step 0.35, off the grid
@@ -84,7 +86,7 @@ def test_results_equal_one_process_byte_for_byte(tmp_path, agents, workers, algo
     assert json.dumps(one.summary["agents"]) == json.dumps(many.summary["agents"])
     if window:
         assert all(a["switch_time"] == pytest.approx(0.2) for a in many.summary["agents"].values())
-    assert one.summary["scenario"]["hash"] == many.summary["scenario"]["hash"]  # workers: how, not what
+    assert one.summary["scenario"]["hash"] == many.summary["scenario"]["hash"]  # workers, master_agents: how, not what
     degrees = [sum(row) for row in ring(agents, 1).adjacency]
     assert min(degrees) >= 1  # every controller takes part in the weight exchange
     assert_no_workers_left()
@@ -118,7 +120,7 @@ def test_workers_move_the_weights_through_the_pointer_ports(tmp_path):
         execution.initialize()
         outcome = execution.run(3)
         entries = list(execution.entries.values())
-        ((_, inputs, outputs, _),) = execution.functions
+        ((_, inputs, outputs, _, moved),) = execution.functions
         owner = dict(execution.owner)
         assert len(execution.workers) == 1  # 2 processes step the agents: the master and one worker
     assert outcome.completed
@@ -145,14 +147,16 @@ def test_the_exchange_s_ports_are_the_shared_memory_and_the_master_copies_no_wor
     with execution_of(form) as execution:
         execution.initialize()
         assert execution.run(3).completed
-        ((_, inputs, outputs, _),) = execution.functions
+        ((_, inputs, outputs, _, moved),) = execution.functions
         data = execution.data
         assert np.shares_memory(f.X, data) and np.shares_memory(f.Y, data)
         assert f.X.flags.c_contiguous and [f.port(f"in[{k}]").ctypes.data for k in range(4)] == \
             [f.X.ctypes.data + k * f.X.strides[0] for k in range(4)]
         theirs = {"auh1_controller", "auh2_controller"}
-        assert {i.source.simulator for i in inputs if getattr(i, "in_place", False)} == theirs
-        assert {o.target.simulator for o in outputs if o.in_place} == theirs
+        # the worker's ports are read and flagged together (_SharedTransfers), the master's one by one
+        assert {i.source.simulator for i in moved.inputs} == theirs and moved.ports == ["in[0]", "in[1]"]
+        assert {o.target.simulator for o in moved.outputs} == theirs
+        assert not any(getattr(i, "in_place", False) for i in inputs) and not any(o.in_place for o in outputs)
         X, Y = f.X.copy(), f.Y.copy()
         assert np.count_nonzero(X) == X.size  # every row published (the worker's into shared memory)
     assert not np.shares_memory(f.X, data) and f.X.base is None and f.Y.base is None
@@ -160,6 +164,63 @@ def test_the_exchange_s_ports_are_the_shared_memory_and_the_master_copies_no_wor
     assert_array_equal(f.Y, Y)
     assert np.count_nonzero(Y) == Y.size  # the sums of the last exchange, kept
     assert_no_workers_left()
+
+
+def _shared_function_layout(data, clock, failed):
+    """Three inputs in place, gated by counters of 1 and 2 slots, and three outputs in place, over ``data``."""
+    inputs, outputs = [], []
+    for j in range(3):
+        port = Entry(0, f"c{j}", (f"W_hat[{j}]", "x"), "Real", offset=2 * j, port=True)
+        counter = Entry(0, f"c{j}", ("broadcasts",), "Integer", slots=1 + j % 2, offset=6 + 2 * j)
+        inputs.append(_FunctionInput(SharedBlock(port, clock, failed, data), data[2 * j:2 * j + 2], f"in[{j}]",
+                                     SharedInteger(counter, clock, failed, data)))
+        target = Entry(0, f"c{j}", (f"W_sum[{j}]", "x"), "input", offset=12 + 2 * j, port=True, flag_at=18 + j)
+        outputs.append(_FunctionOutput(f"out[{j}]", data[12 + 2 * j:14 + 2 * j],
+                                       SharedBlock(target, clock, failed, data), None))
+    return inputs, outputs
+
+
+def test_shared_transfers_answer_as_the_inputs_and_outputs_one_by_one():
+    """_SharedTransfers against the same ports moved one at a time (each on its own copy of the memory):
+    the same changed ports step after step (a counter in one slot and in two), the same flags raised for
+    every written set, and the same error after a failure."""
+    data, twin = np.zeros(21), np.zeros(21)
+    clock, problem = _Clock(), {"text": None}
+    failed = lambda: problem["text"]  # noqa: E731
+    inputs, outputs = _shared_function_layout(data, clock, failed)
+    one_by_one, their_outputs = _shared_function_layout(twin, clock, failed)
+    moved = _SharedTransfers.of(inputs, outputs, data, clock)
+    assert moved.inputs == inputs and moved.outputs == outputs  # every one qualifies
+    counts = [[0, 0, 0], [0, 0, 0], [1, 0, 0], [1, 2, 0], [1, 2, 0], [2, 3, 4], [3, 4, 5]]
+    written = [None, {"out[1]"}, (), {"out[0]", "out[2]"}, None, {"out[2]"}, {"out[0]", "out[1]", "out[2]"}]
+    for k, (row, ports) in enumerate(zip(counts, written)):
+        clock.k = k
+        for memory in (data, twin):
+            for j, count in enumerate(row):
+                memory[6 + 2 * j + k % (1 + j % 2)] = count  # the counter's slot of now
+            memory[18:21] = 0.0
+        assert sorted(moved.read(0.01 * k)) == sorted(i.port for i in one_by_one if i(0.01 * k)), k
+        moved.write(0.01 * k, ports)
+        for o in their_outputs:
+            if ports is None or o.port in ports:
+                o(0.01 * k)
+        assert_array_equal(data, twin)
+    problem["text"] = "worker 1 died"
+    with pytest.raises(SimulationError) as mine:
+        moved.read(0.07)
+    with pytest.raises(SimulationError) as theirs:
+        one_by_one[0](0.07)
+    assert str(mine.value) == str(theirs.value) == "c0: no values at t = 0.07 s (worker 1 died)"
+
+
+def test_shared_transfers_leave_ports_that_are_copied_or_ungated_to_their_own_calls():
+    data, clock = np.zeros(21), _Clock()
+    inputs, outputs = _shared_function_layout(data, clock, lambda: None)
+    inputs[0].revision = None  # every exchange a change: nothing to compare
+    inputs[1].in_place = False  # copied from a slot of its own
+    outputs[2].in_place = False
+    moved = _SharedTransfers.of(inputs, outputs, data, clock)
+    assert moved.inputs == inputs[2:] and moved.outputs == outputs[:2]
 
 
 @pytest.mark.parametrize("cores, processes, spins", [(2, 2, True), (2, 3, False), (4, 4, True), (1, 2, False)])

@@ -273,15 +273,22 @@ def resolve_functions(structure: SystemStructure, block, integer, binary=None, s
 
 
 def calculate_functions(functions: list[tuple], k: int, t: float) -> None:
-    """Step 1 of macro step ``k`` at ``t = t_k`` (see the module docstring)."""
-    for f, inputs, outputs, gated in functions:
+    """Step 1 of macro step ``k`` at ``t = t_k`` (see the module docstring). An entry of ``functions``
+    is ``(function, inputs, outputs, gated)``, and may add transfer groups that move several inputs and
+    outputs at once (``read(t)`` -> changed ports, ``write(t, written)``; the parallel master's)."""
+    for f, inputs, outputs, gated, *groups in functions:
         if k % f.period:
             continue
-        changed = {i.port for i in inputs if i(t)}
+        changed = set()
+        for group in groups:  # first: the parallel master's groups are the workers' agents, which come first
+            changed.update(group.read(t))
+        changed.update(i.port for i in inputs if i(t))
         written = f.calculate(t, changed if gated else None)
         for output in outputs:
             if written is None or output.port in written:
                 output(t)
+        for group in groups:
+            group.write(t, written)
 
 
 def step_simulators(method: str, order: list[str], incoming: dict, slaves: dict, t: float, h: float) -> None:

@@ -230,9 +230,13 @@ class Entry:
         n = len(self.names)
         return [data[self.offset + i * n:self.offset + (i + 1) * n] for i in range(self.slots)]
 
+    @property
+    def flag_index(self) -> int:
+        """Where an input entry's set flag is in the shared memory's values."""
+        return self.flag_at if self.port else self.offset + len(self.names)
+
     def flag(self, data: np.ndarray) -> np.ndarray:
-        at = self.flag_at if self.port else self.offset + len(self.names)
-        return data[at:at + 1]
+        return data[self.flag_index:self.flag_index + 1]
 
 
 def _open_shared(size: int, name: str | None = None) -> tuple[SharedMemory, np.ndarray]:
@@ -372,6 +376,55 @@ class _SetInput:
             elif not self.attached:  # before, the FMU keeps its Real inputs' values
                 self.target.attach(t)
                 self.attached = True
+
+
+class _SharedTransfers:
+    """The inputs and outputs of one function that other processes move through the function's ports in
+    shared memory, read and flagged with one numpy call each per step instead of one call per port.
+
+    An input qualifies when its values are the port itself (a worker publishes into it) and a revision
+    counter in shared memory gates it: its port changed when the counter differs from the one seen last
+    (every port at the first read), as :class:`~orchestrator.master.algorithm._FunctionInput` decides one
+    at a time. An output qualifies when its target reads the port itself: writing it is raising the
+    target's set flag. At N = 64 on 2 processes that is 35 inputs and 35 outputs a step.
+    """
+
+    def __init__(self, inputs: list, outputs: list, data: np.ndarray, clock: _Clock):
+        self.inputs, self.outputs, self.data, self.clock = inputs, outputs, data, clock
+        self.output_ports = frozenset(o.port for o in outputs)
+        self.ports = [i.port for i in inputs]
+        # a counter's slot at k completed steps: k % slots (SharedBlock.get), by the parity of k
+        counters = [i.revision.entry for i in inputs]
+        self.counter_at = [np.array([e.offset + parity % e.slots for e in counters], dtype=np.intp) for parity in (0, 1)]
+        self.seen = np.full(len(inputs), np.nan)  # nan: differs from every count
+        self.flags = np.array([o.target.entry.flag_index for o in outputs], dtype=np.intp)
+
+    @classmethod
+    def of(cls, inputs: list, outputs: list, data: np.ndarray, clock: _Clock) -> "_SharedTransfers":
+        def shared(x):
+            return isinstance(x, SharedBlock) and x.in_place
+
+        movable_inputs = [i for i in inputs if i.in_place and shared(i.source) and isinstance(i.revision, SharedInteger)]
+        movable_outputs = [o for o in outputs if o.binary is None and o.in_place and shared(o.target)]
+        return cls(movable_inputs, movable_outputs, data, clock)
+
+    def read(self, t: float) -> list[str]:
+        """The ports that changed since the last read (as each input's own call would answer)."""
+        if not self.ports:
+            return []
+        self.inputs[0].source.get(t)  # after a failure, or once closed: the error one input would raise
+        counts = self.data[self.counter_at[self.clock.k % 2]]
+        moved = counts != self.seen
+        self.seen[moved] = counts[moved]
+        return [self.ports[i] for i in np.flatnonzero(moved)]
+
+    def write(self, t: float, written) -> None:
+        """Flag the outputs whose port the calculation wrote (``None``: every port)."""
+        if written is None or self.output_ports.issubset(written):  # (an adaptive exchange: every port)
+            self.data[self.flags] = 1.0
+        elif written:
+            chosen = [at for o, at in zip(self.outputs, self.flags.tolist()) if o.port in written]
+            self.data[chosen] = 1.0
 
 
 class _Prefetched:
@@ -839,8 +892,10 @@ class ParallelExecution(ExecutionBase):
         self._deferred = self._prefetch_failure = self._read_failure = self._flushed_at = None
         self.functions, self._prefetch = [], []
         for f, inputs, outputs, gated in self._attach():
-            own = [_Prefetched(i) if not isinstance(i.source, SharedBlock) else i for i in inputs]
-            self.functions.append((f, own, outputs, gated))
+            moved = _SharedTransfers.of(inputs, outputs, self.data, self.clock)
+            rest = [i for i in inputs if i not in moved.inputs]
+            own = [_Prefetched(i) if not isinstance(i.source, SharedBlock) else i for i in rest]
+            self.functions.append((f, own, [o for o in outputs if o not in moved.outputs], gated, moved))
             self._prefetch.append((f, [i for i in own if isinstance(i, _Prefetched)]))
         # what step 0 and the observation of t_0 read from this process's simulators, read now, as the
         # end of every step reads it for the next: the data path's new blocks make their first, checked

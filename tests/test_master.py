@@ -142,6 +142,28 @@ def test_neighbour_sums_are_each_rows_ordered_sum_whatever_rows_come_with_it(mon
     assert_array_equal(Y[np.flatnonzero(~A.any(axis=1))], 0.0)
 
 
+@pytest.mark.parametrize("kind, n", [("ring", 16), ("complete", 5), ("star", 9), ("weighted", 12)])
+def test_an_adjacency_sum_split_into_blocks_of_rows_computes_each_block_as_the_whole(kind, n):
+    """The blocks a parallel run's processes compute (AdjacencySum.split, D68): each block's rows equal the
+    whole product's bit for bit, over the same X and Y; a block reads the inputs of its non-zero columns;
+    what the function reports does not need the calculation."""
+    rng = np.random.default_rng(n)
+    A = _graph(kind, n, rng)
+    f = AdjacencySum("x", A, 7)
+    f.X[:] = rng.normal(size=f.X.shape)
+    whole = f.sums(f.X)
+    for first, stop in [(0, n), (0, 1), (1, n // 2), (n // 2, n), (n - 1, n)]:
+        f.Y[:] = np.nan
+        part = f.split([f"out[{i}]" for i in range(stop - 1, first - 1, -1)])  # in any order
+        part.bind(f.X, f.Y)()
+        assert_array_equal(f.Y[first:stop], whole[first:stop])
+        assert np.isnan(f.Y[:first]).all() and np.isnan(f.Y[stop:]).all()  # nothing else written
+        assert part.reads == {f"in[{k}]" for k in range(n) if A[first:stop, k].any()}
+    assert f.split(["out[0]", "out[2]"]) is None and f.split([]) is None  # not one contiguous block
+    for changed in (None, set(), {"in[0]"}, {"in[1]", f"in[{n - 1}]"}):
+        assert f.reports(changed) == f.calculate(0.0, changed) if changed != set() else f.calculate(0.0, changed) == ()
+
+
 @pytest.mark.parametrize("X_shape, out_shape, message", [
     ((3, 5), None, r"X must have shape \(4, values\), got \(3, 5\)"),
     ((4,), None, r"X must have shape \(4, values\)"),

@@ -166,6 +166,30 @@ def test_the_exchange_s_ports_are_the_shared_memory_and_the_master_copies_no_wor
     assert_no_workers_left()
 
 
+@pytest.mark.parametrize("agents, workers, split, late", [
+    (16, 2, True, {"in[9]", "in[15]"}),  # the worker's rows 0..8 read the master's 9 and 15 (a ring)
+    (4, 2, True, {"in[2]", "in[3]"}),
+    (5, 3, False, set()),  # worker 1's rows read worker 2's inputs, which it may publish meanwhile
+])
+def test_the_workers_compute_their_own_rows_of_the_exchange(agents, workers, split, late):
+    """D68: with 2 processes each computes its agents' rows of the neighbour sums; the master writes the
+    inputs a worker's rows read (at t_{k+1}) only after that worker answered step k, the rest early."""
+    form = prepare(ring(agents, workers, stop_time=0.02))
+    with execution_of(form) as execution:
+        execution.initialize()
+        assert execution.run(2).completed
+        ((calculation, *_),) = execution.functions
+        ((_, early),), ((_, deferred),) = execution._prefetch, execution._prefetch_late
+        assert {i.port for i in deferred} == late
+        if split:
+            own = calculation.own
+            assert (own.first, own.rows) == (agents - master_share(agents, workers), master_share(agents, workers))
+            assert not {i.port for i in early} & late
+        else:
+            assert calculation is form.structure.functions[0]
+    assert_no_workers_left()
+
+
 def _shared_function_layout(data, clock, failed):
     """Three inputs in place, gated by counters of 1 and 2 slots, and three outputs in place, over ``data``."""
     inputs, outputs = [], []

@@ -96,6 +96,16 @@ class Function:
         """
         raise NotImplementedError
 
+    def split(self, outputs: Collection[str]):
+        """A calculation of only the output ports ``outputs`` that another process can run over the ports
+        placed in shared memory (:class:`RowSums`), or None where this function cannot be split so.
+        A function that splits also answers :meth:`reports` without calculating."""
+        return None
+
+    def reports(self, changed: Collection[str] | None) -> Collection[str] | None:
+        """What :meth:`calculate` returns for ``changed`` (a function that :meth:`split` s)."""
+        raise NotImplementedError
+
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.name!r})"
 
@@ -244,6 +254,46 @@ class AdjacencySum(Function):
         if changed is not None and not changed:
             return ()
         self.sums(self.X, out=self.Y)
+        return self.reports(changed)
+
+    def reports(self, changed):
         if changed is None:
             return None
         return {port for name in changed for port in self._receivers[name]}
+
+    def split(self, outputs):
+        """The rows of ``outputs`` (``out[i]`` for ``i`` in one contiguous range), or None for another set."""
+        rows = sorted(int(port[len("out["):-1]) for port in outputs)
+        if not rows or rows != list(range(rows[0], rows[-1] + 1)):
+            return None
+        block = self.adjacency[rows[0]:rows[-1] + 1]
+        return RowSums(block, rows[0], frozenset(f"in[{k}]" for k in np.flatnonzero(block.any(axis=0))))
+
+
+class RowSums:
+    """Rows ``first ..`` of an :class:`AdjacencySum`'s ``Y = A X``, over its ``X`` and ``Y`` wherever
+    they are (:meth:`bind`): one process's share of the sums, as the whole product computes them (each
+    row's rounding depends on that row alone, :class:`NeighbourSums`). Picklable until bound.
+
+    Parameters
+    ----------
+    adjacency : (M, N) array_like
+        The rows of the adjacency.
+    first : int
+        The index of its first row in ``Y``.
+    reads : frozenset of str
+        The input ports its rows read (those with a non-zero ``a_ik`` in them).
+    """
+
+    matrices = ("X", "Y")  # the attributes of the AdjacencySum that bind() takes, in order
+
+    def __init__(self, adjacency, first: int, reads: frozenset = frozenset()):
+        self.sums, self.first, self.rows, self.reads = NeighbourSums(adjacency), first, len(adjacency), reads
+        self.X = self.out = None
+
+    def bind(self, X: np.ndarray, Y: np.ndarray) -> "RowSums":
+        self.X, self.out = X, Y[self.first:self.first + self.rows]
+        return self
+
+    def __call__(self) -> None:
+        self.sums(self.X, out=self.out)

@@ -14,7 +14,9 @@ worker (a formation's master steps a share of the agents itself, see
 :func:`orchestrator.runner.execution_of`) and evaluates the functions. Per macro step ``k``:
 
 1. the master calculates the functions from the outputs at ``t_k`` and writes their
-   outputs (with a "set me" flag) into shared memory;
+   outputs (with a "set me" flag) into shared memory; a function that splits by rows
+   (:meth:`~orchestrator.master.functions.Function.split`) it calculates for its own
+   simulators only, and each worker calculates its rows at the start of its step (D68);
 2. it rings each worker's ``go`` semaphore (:class:`_Bell`); every worker steps its simulators in the global
    order (Gauss-Seidel or Jacobi, :func:`~orchestrator.master.algorithm.step_simulators`),
    reading the outputs of other processes at ``t_k`` from shared memory, and then
@@ -427,6 +429,22 @@ class _SharedTransfers:
             self.data[chosen] = 1.0
 
 
+class _SplitCalculation:
+    """A split function as the parallel master calculates it (D68): its own rows only (``own``, or none);
+    each worker calculates its rows at the start of its step when the master raised one of their flags,
+    which happens for the outputs this calculation reports, as the whole function would report them."""
+
+    def __init__(self, function, own):
+        self.function, self.own, self.period, self.name = function, own, function.period, function.name
+
+    def calculate(self, t: float, changed=None):
+        if changed is not None and not changed:
+            return ()
+        if self.own is not None:
+            self.own()
+        return self.function.reports(changed)
+
+
 class _Prefetched:
     """A function input from one of the master's own simulators, read as soon as that simulator
     has stepped (while the workers still step); the next calculation takes what it read.
@@ -468,6 +486,7 @@ class _Partition:
                 folders[path] = unpack(path)
             self.slaves[name] = Slave(name, descriptions[path], folders[path], log)
         self.publishers, self.inputs, self.incoming = _Periodic(), [], {}
+        self.parts: list[tuple] = []  # (this process's rows of a split function, the flags of their outputs)
         self.data = None
 
     def block(self, simulator: str, variables, binary: str | None = None, every: int = 1):
@@ -530,7 +549,16 @@ class _Partition:
                 source = self.block(e.simulator, e.names, binary=e.binary, every=e.every)
                 self.publishers.add(e.every, _Publisher(e, source, data, gate))
 
+    def bind_parts(self, parts: list[tuple]) -> None:
+        """Bind the split functions' rows this process computes (:meth:`ParallelExecution._split_functions`)
+        to the shared memory: ``(part, [(offset, shape) of each of its matrices], flag indices)``."""
+        self.parts = [(part.bind(*[self.data[at:at + math.prod(shape)].reshape(shape) for at, shape in places]),
+                       np.array(flags, dtype=np.intp)) for part, places, flags in parts]
+
     def step(self, method: str, k: int, t: float, h: float) -> None:
+        for part, flags in self.parts:
+            if self.data[flags].any():  # the master wrote some of these outputs: this process's rows, now
+                part()
         for set_input in self.inputs:
             set_input(t)
         step_simulators(method, self.order, self.incoming, self.slaves, t, h)
@@ -603,9 +631,10 @@ def _serve(plan: _Plan, conn, go: _Bell, done: _Bell, state: dict, logs: list) -
     partition, clock, parent = state["partition"], _Clock(), multiprocessing.parent_process()
     master_alive = parent.is_alive if parent is not None else (lambda: True)  # (None: served in-process, tests)
 
-    def attach(name, entries, size):
+    def attach(name, entries, size, parts):
         state["memory"], data = _open_shared(size, name)
         partition.attach(data, entries, plan.index, clock)
+        partition.bind_parts(parts)
         partition.publish(0, plan.start)
 
     def now():
@@ -741,8 +770,11 @@ class ParallelExecution(ExecutionBase):
         self.initialized = False
         self._deferred = None  # the observation (k, t) that the next step runs (see _step)
         self._prefetch: list = []  # (function, its _Prefetched inputs)
+        self._prefetch_late: list = []  # (function, its _Prefetched inputs a worker's rows read: after the step)
         self._observed = _Periodic()  # own blocks the observers asked for, read ahead (_step)
         self._placed: list = []  # the functions whose ports are in the shared memory
+        self._own_rows: dict = {}  # split function -> the master's part of it, or None (_split_functions)
+        self._late_ports: dict = {}  # split function -> the master's input ports a worker's part reads
         self._flushed_at: int | None = None  # the step the workers last published everything at
         self.functions: list = []
         self._prefetch_failure: SimulationError | None = None
@@ -890,18 +922,23 @@ class ParallelExecution(ExecutionBase):
     # -- running ---------------------------------------------------------------
     def _start_run(self) -> None:
         self._deferred = self._prefetch_failure = self._read_failure = self._flushed_at = None
-        self.functions, self._prefetch = [], []
+        self.functions, self._prefetch, self._prefetch_late = [], [], []
         for f, inputs, outputs, gated in self._attach():
             moved = _SharedTransfers.of(inputs, outputs, self.data, self.clock)
             rest = [i for i in inputs if i not in moved.inputs]
             own = [_Prefetched(i) if not isinstance(i.source, SharedBlock) else i for i in rest]
-            self.functions.append((f, own, [o for o in outputs if o not in moved.outputs], gated, moved))
-            self._prefetch.append((f, [i for i in own if isinstance(i, _Prefetched)]))
+            calculation = _SplitCalculation(f, self._own_rows[f.name]) if f.name in self._own_rows else f
+            self.functions.append((calculation, own, [o for o in outputs if o not in moved.outputs], gated, moved))
+            prefetched = [i for i in own if isinstance(i, _Prefetched)]
+            late = self._late_ports.get(f.name, frozenset())
+            self._prefetch.append((f, [i for i in prefetched if i.port not in late]))
+            self._prefetch_late.append((f, [i for i in prefetched if i.port in late]))
         # what step 0 and the observation of t_0 read from this process's simulators, read now, as the
         # end of every step reads it for the next: the data path's new blocks make their first, checked
         # reads here, where one process makes them in initialization (a failure is kept, as there)
         t0 = self.algorithm.start
         self._prefetch_inputs(0, t0)
+        self._prefetch_inputs(0, t0, self._prefetch_late)
         self._read_ahead(0, t0)
 
     def _observe(self, k: int, t: float) -> None:
@@ -939,11 +976,11 @@ class ParallelExecution(ExecutionBase):
         if failures:
             raise failures[0]
 
-    def _prefetch_inputs(self, k: int, t: float) -> None:
+    def _prefetch_inputs(self, k: int, t: float, which=None) -> None:
         """The function inputs of step ``k`` at ``t`` (s) from this process's own simulators, read now,
         while the workers step; a failure is kept for step ``k``."""
         try:
-            for f, inputs in self._prefetch:
+            for f, inputs in self._prefetch if which is None else which:
                 if k % f.period == 0:
                     for i in inputs:
                         i.prefetch(t)
@@ -980,6 +1017,8 @@ class ParallelExecution(ExecutionBase):
         self._prefetch_inputs(k + 1, t + h)
         self._read_ahead(k + 1, t + h)
         self._finish_step(k)
+        # the inputs a worker's rows of a split function read at t_{k+1}: only now, when it has read t_k's
+        self._prefetch_inputs(k + 1, t + h, self._prefetch_late)
         self.clock.k = k + 1
 
     def _settle_last(self) -> None:
@@ -1036,8 +1075,9 @@ class ParallelExecution(ExecutionBase):
             self.memory, self.data = _open_shared(offset + ports)
             self.data[:] = 0.0
             self._place_functions(offset)
+            parts = self._split_functions()
             for w in range(len(self.conns)):
-                self._send(w, ("attach", self.memory.name, entries, len(self.data)))
+                self._send(w, ("attach", self.memory.name, entries, len(self.data), parts.get(w, [])))
             self.local.attach(self.data, entries, MASTER, self.clock)
             self.local.publish(0, self.start_time)
             self._gather(range(len(self.conns)), "publishing the initial values")
@@ -1102,13 +1142,54 @@ class ParallelExecution(ExecutionBase):
             if self.owner[c.target] != MASTER:
                 self.entries[(c.target, tuple(c.target_variables), "input")].offset = at(c)
 
+    def _split_functions(self) -> dict[int, list]:
+        """The functions each process calculates its own outputs of (:meth:`Function.split`): every output
+        port connected, each to the simulators of one process, and some of them a worker's. The master
+        keeps its part (:attr:`_own_rows`, run in :class:`_SplitCalculation`); the answer is each worker's
+        parts, ``(part, [(offset, shape)] of the matrices it binds, flag indices of its outputs)``, which
+        the worker runs at the start of its step when one of those flags is raised (D68)."""
+        parts: dict[int, list] = {}
+        for f in self.structure.functions:
+            owners: dict[str, set] = {port: set() for port in f.outputs}
+            flags: dict[int, list] = {}
+            for c in self.structure.function_outputs:
+                if c.function == f.name:
+                    owners[c.port].add(self.owner[c.target])
+                    if self.owner[c.target] != MASTER:
+                        flags.setdefault(self.owner[c.target], []).append(
+                            self.entries[(c.target, tuple(c.target_variables), "input")].flag_index)
+            if not flags or any(len(o) != 1 for o in owners.values()):
+                continue
+            by_owner: dict[int, list] = {}
+            for port, (owner,) in owners.items():
+                by_owner.setdefault(owner, []).append(port)
+            split = {owner: f.split(ports) for owner, ports in by_owner.items()}
+            if any(part is None for part in split.values()):
+                continue
+            source = {c.port: self.owner[c.source] for c in self.structure.function_inputs if c.function == f.name}
+            # a worker's rows may read its own inputs and the master's (which the master then writes only
+            # after the step's answers), not another worker's, which that worker may publish meanwhile
+            if any(source.get(port, MASTER) not in (w, MASTER) for w, part in split.items() if w != MASTER
+                   for port in part.reads):
+                continue
+            self._late_ports[f.name] = frozenset(port for w, part in split.items() if w != MASTER
+                                                 for port in part.reads if source.get(port, MASTER) == MASTER)
+            for w, part in split.items():
+                if w != MASTER:
+                    places = [((getattr(f, name).ctypes.data - self.data.ctypes.data) // 8, getattr(f, name).shape)
+                              for name in part.matrices]
+                    parts.setdefault(w, []).append((part, places, flags[w]))
+            own = split.get(MASTER)
+            self._own_rows[f.name] = own.bind(*[getattr(f, name) for name in own.matrices]) if own else None
+        return parts
+
     def _release_functions(self) -> None:
         """The placed functions' ports back into memory of their own (before the shared memory goes)."""
         for f in self._placed:
             f.place(np.zeros)
             f.placed_in = None
-        self._placed = []
-        self.functions, self._prefetch = [], []
+        self._placed, self._own_rows, self._late_ports = [], {}, {}
+        self.functions, self._prefetch, self._prefetch_late = [], [], []
 
     def _layout(self) -> None:
         """The published blocks the structure needs (connections between processes, function ports)."""

@@ -64,6 +64,7 @@ def worker_pids():
         (5, 2, "gauss-seidel", 0.01, None, None),  # uneven split: 3 + 2 agents
         (5, 2, "jacobi", 0.01, None, None),
         (5, 3, "gauss-seidel", 0.03, None, None),  # 2 + 2 + 1, exchange every third step
+        (5, 2, "jacobi", 0.03, None, None),  # 3 + 2, each process's rows of the exchange every third step (D68)
         # experience from 0.2 s: the broadcast counters stop, the gated exchange skips the weights
         (4, 2, "gauss-seidel", 0.01, [0.1, 0.2], None),
         (6, 3, "gauss-seidel", 0.01, None, 3),  # the scenario's share for the master: 2 + 1 + 3
@@ -177,7 +178,17 @@ def test_the_workers_compute_their_own_rows_of_the_exchange(agents, workers, spl
     form = prepare(ring(agents, workers, stop_time=0.02))
     with execution_of(form) as execution:
         execution.initialize()
-        assert execution.run(2).completed
+        late_reads = []  # whether a worker still owed its answer when the late inputs were read
+        prefetch = execution._prefetch_inputs
+
+        def watched(k, t, which=None):
+            if which is execution._prefetch_late:
+                late_reads.append(bool(execution.pending))
+            prefetch(k, t, which)
+
+        execution._prefetch_inputs = watched
+        assert execution.run(3).completed
+        assert late_reads == [False] * 4  # at t_0 (before step 0) and after each step's answers
         ((calculation, *_),) = execution.functions
         ((_, early),), ((_, deferred),) = execution._prefetch, execution._prefetch_late
         assert {i.port for i in deferred} == late

@@ -621,7 +621,7 @@ def _worker_main(plan: _Plan, conn, go: _Bell, done: _Bell) -> None:
     finally:
         if state["partition"] is not None:
             state["partition"].close()
-            state["partition"].data = None
+            state["partition"].data, state["partition"].parts = None, []
         if state["memory"] is not None:
             _close_shared(state["memory"])
     exit_skipping_library_teardown(0)
@@ -977,8 +977,11 @@ class ParallelExecution(ExecutionBase):
             raise failures[0]
 
     def _prefetch_inputs(self, k: int, t: float, which=None) -> None:
-        """The function inputs of step ``k`` at ``t`` (s) from this process's own simulators, read now,
-        while the workers step; a failure is kept for step ``k``."""
+        """The function inputs of step ``k`` at ``t`` (s) from this process's own simulators (``which``:
+        those of :attr:`_prefetch`, or the given ones), read now; a failure is kept for step ``k``, the
+        first one (later reads wait for step ``k``, which then fails)."""
+        if self._prefetch_failure is not None:
+            return
         try:
             for f, inputs in self._prefetch if which is None else which:
                 if k % f.period == 0:
@@ -1166,14 +1169,17 @@ class ParallelExecution(ExecutionBase):
             split = {owner: f.split(ports) for owner, ports in by_owner.items()}
             if any(part is None for part in split.values()):
                 continue
-            source = {c.port: self.owner[c.source] for c in self.structure.function_inputs if c.function == f.name}
+            writers: dict[str, set] = {}  # input port -> the processes that write (slices of) it
+            for c in self.structure.function_inputs:
+                if c.function == f.name:
+                    writers.setdefault(c.port, set()).add(self.owner[c.source])
+            read = [(w, writers.get(port, set())) for w, part in split.items() if w != MASTER for port in part.reads]
             # a worker's rows may read its own inputs and the master's (which the master then writes only
             # after the step's answers), not another worker's, which that worker may publish meanwhile
-            if any(source.get(port, MASTER) not in (w, MASTER) for w, part in split.items() if w != MASTER
-                   for port in part.reads):
+            if any(not processes <= {w, MASTER} for w, processes in read):
                 continue
             self._late_ports[f.name] = frozenset(port for w, part in split.items() if w != MASTER
-                                                 for port in part.reads if source.get(port, MASTER) == MASTER)
+                                                 for port in part.reads if MASTER in writers.get(port, set()))
             for w, part in split.items():
                 if w != MASTER:
                     places = [((getattr(f, name).ctypes.data - self.data.ctypes.data) // 8, getattr(f, name).shape)

@@ -20,6 +20,7 @@ from numpy.testing import assert_allclose, assert_array_equal
 from conftest import ROOT
 from orchestrator.cli import main
 from orchestrator.formation.scenario import ScenarioError, parse_scenario
+from auh_formation.controller import MODE_ADAPTIVE
 from orchestrator.formation.structure import MASTER_WORK, master_share
 from orchestrator.master.algorithm import _FunctionInput, _FunctionOutput
 from orchestrator.master.parallel import (MASTER, SPIN_TIMEOUT, Entry, SharedBlock, SharedInteger, _Clock, _SharedTransfers,
@@ -431,6 +432,46 @@ def test_the_observers_first_reads_stay_outside_the_run_s_clock(monkeypatch, wor
         outcome = execution.run(3)
     assert outcome.completed and outcome.wall_time < 0.5
     assert reads == [0, 1, 2, 3] and log[0] == ("observe", 0)  # one read per version, t_0's ahead
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_the_observers_first_integer_reads_stay_outside_the_run_s_clock(monkeypatch, workers):
+    """An observer's Integer reader (asked for after initialize) is first read at t_0 before the clock
+    starts, as its blocks are, and the observation of t_0 gets what that read answered."""
+    import time
+
+    from orchestrator.master.slave import Slave
+
+    integer_reader, reads = Slave.integer_reader, []
+
+    def slow_at_t0(self, name):
+        read = integer_reader(self, name)
+        if (self.name, name) != ("auh4_controller", "mode"):
+            return read
+
+        def first_slow(t):
+            reads.append(round(t / 0.01))
+            if len(reads) == 1:
+                time.sleep(0.5)
+            return read(t)
+        return first_slow
+
+    class ModeWatcher:
+        def __init__(self, execution):
+            self.read, self.seen = execution.integer("auh4_controller", "mode"), []
+
+        def observe(self, k, t):
+            self.seen.append(self.read(t))
+
+    monkeypatch.setattr(Slave, "integer_reader", slow_at_t0)
+    with execution_of(prepare(ring(4, workers, stop_time=0.1))) as execution:
+        execution.initialize()
+        reads.clear()  # (the formation's own checks read it during initialization)
+        watcher = ModeWatcher(execution)
+        execution.add_observer(watcher)
+        outcome = execution.run(3)
+    assert outcome.completed and outcome.wall_time < 0.5
+    assert reads[0] == 0 and watcher.seen == [MODE_ADAPTIVE] * 4  # its first read at t_0, ahead of the clock
 
 
 def test_spin_answers_the_readable_connections_or_nothing_after_its_time():

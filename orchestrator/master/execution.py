@@ -109,6 +109,19 @@ def instantiate(slaves, t0: float) -> None:
             slave.setup(t0)
 
 
+class IntegerSource:
+    """An Integer reader ``read(t) -> int`` with a block's ``get(t)``: for the reads ahead of the
+    observers (:meth:`ExecutionBase._read_ahead_of`) and a parallel worker's publishers. The slave's
+    reader goes through its fixed binary form where the FMU has one (D62), else one ``fmi2GetInteger``
+    a version shared with the revision gate."""
+
+    def __init__(self, read):
+        self.read = read
+
+    def get(self, t: float) -> int:
+        return self.read(t)
+
+
 class ExecutionBase:
     """The life cycle both executions share: ``open()`` on entering the ``with`` block (closing
     again if it fails), ``close()`` on leaving it, and the observers.
@@ -372,8 +385,12 @@ class Execution(ExecutionBase):
         return self.slaves[simulator].variables
 
     def integer(self, simulator: str, variable: str, every: int = 1):
-        """A reader ``read(t) -> int`` of one Integer variable (``every`` as for :meth:`block`)."""
-        return self.slaves[simulator].integer_reader(variable)
+        """A reader ``read(t) -> int`` of one Integer variable (``every`` as for :meth:`block`); asked
+        for after :meth:`initialize`, an observer's, first read at ``t_0`` before the clock as a block is."""
+        read = self.slaves[simulator].integer_reader(variable)
+        if self.initialized:
+            self._observed[id(read)] = IntegerSource(read)  # (a reader is shared: once)
+        return read
 
     # -- running ---------------------------------------------------------------
     def _step(self, k: int) -> None:

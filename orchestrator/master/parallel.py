@@ -81,8 +81,8 @@ import numpy as np
 
 from .algorithm import (FixedStepAlgorithm, binary_block, block_of, calculate_functions, propagate,
                         resolve_connections, resolve_functions, step_simulators)
-from .execution import (SINGLE_THREADED_BLAS, ExecutionBase, instantiate, read_descriptions, resolve_descriptions,
-                        temporary_environment)
+from .execution import (SINGLE_THREADED_BLAS, ExecutionBase, IntegerSource, instantiate, read_descriptions,
+                        resolve_descriptions, temporary_environment)
 from .slave import BinaryBlock, SimulationError, Slave, exit_skipping_library_teardown, unpack
 from .structure import StructureError, SystemStructure
 
@@ -313,18 +313,6 @@ class SharedInteger(SharedBlock):
         return int(self.get(t)[0])
 
 
-class _IntegerSource:
-    """An Integer output of an own simulator as a one-value source of a :class:`_Publisher`, read
-    through the slave's shared reader (its fixed binary form where the FMU has one, D62, else one
-    ``fmi2GetInteger`` a step shared with the revision gate)."""
-
-    def __init__(self, read):
-        self.read = read
-
-    def get(self, t: float) -> int:
-        return self.read(t)
-
-
 class _Periodic:
     """Things done every ``every`` steps, grouped by period: a step touches only those due."""
 
@@ -543,7 +531,7 @@ class _Partition:
                 self.inputs.append(_SetInput(e, data, block_of(slave, e.names, e.binary, e.views(data)[0])))
             elif e.kind == "Integer":
                 (name,) = e.names  # an Integer entry holds one variable (a revision counter)
-                self.publishers.add(e.every, _Publisher(e, _IntegerSource(slave.integer_reader(name)), data))
+                self.publishers.add(e.every, _Publisher(e, IntegerSource(slave.integer_reader(name)), data))
             else:
                 gate = slave.integer_reader(e.gate) if e.gate else None
                 source = self.block(e.simulator, e.names, binary=e.binary, every=e.every)
@@ -903,7 +891,10 @@ class ParallelExecution(ExecutionBase):
     def integer(self, simulator: str, variable: str, every: int = 1):
         """A reader ``read(t) -> int`` of one Integer variable (``every`` as for :meth:`block`)."""
         if self.owner[simulator] == MASTER:
-            return self.local.slaves[simulator].integer_reader(variable)
+            read = self.local.slaves[simulator].integer_reader(variable)
+            if self.initialized and self.memory is None:  # an observer's: read ahead, as its blocks
+                self._observed.add(every, IntegerSource(read))
+            return read
         return self._entry(simulator, [variable], "Integer", every, SharedInteger)
 
     def value(self, simulator: str, variable: str):

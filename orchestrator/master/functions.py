@@ -99,8 +99,13 @@ class Function:
     def split(self, outputs: Collection[str]):
         """A calculation of only the output ports ``outputs`` that another process can run over the ports
         placed in shared memory (:class:`RowSums`), or None where this function cannot be split so.
-        A function that splits also answers :meth:`reports` without calculating."""
+        A function that splits also answers :meth:`calculate_part` and :meth:`reports`."""
         return None
+
+    def calculate_part(self, part, changed: Collection[str] | None = None) -> Collection[str] | None:
+        """:meth:`calculate` computing only ``part()`` (one of :meth:`split`'s; None: nothing), and
+        answering as the whole calculation (a function that splits)."""
+        raise NotImplementedError
 
     def reports(self, changed: Collection[str] | None) -> Collection[str] | None:
         """What :meth:`calculate` returns for ``changed`` (a function that :meth:`split` s)."""
@@ -251,9 +256,16 @@ class AdjacencySum(Function):
         self._receivers = {f"in[{k}]": tuple(f"out[{i}]" for i in np.flatnonzero(A[:, k])) for k in range(n)}
 
     def calculate(self, t, changed=None):
+        return self.calculate_part(self._product, changed)
+
+    def _product(self) -> None:
+        self.sums(self.X, out=self.Y)
+
+    def calculate_part(self, part, changed=None):
         if changed is not None and not changed:
             return ()
-        self.sums(self.X, out=self.Y)
+        if part is not None:
+            part()
         return self.reports(changed)
 
     def reports(self, changed):

@@ -426,11 +426,7 @@ class _SplitCalculation:
         self.function, self.own, self.period, self.name = function, own, function.period, function.name
 
     def calculate(self, t: float, changed=None):
-        if changed is not None and not changed:
-            return ()
-        if self.own is not None:
-            self.own()
-        return self.function.reports(changed)
+        return self.function.calculate_part(self.own, changed)
 
 
 class _Prefetched:
@@ -1127,7 +1123,7 @@ class ParallelExecution(ExecutionBase):
             self._placed.append(f)
 
         def at(c):  # the offset of a function connection's slice of its port
-            return (self.structure.function(c.function).port(c.port).ctypes.data - self.data.ctypes.data) // 8 + c.offset
+            return self._offset_of(self.structure.function(c.function).port(c.port)) + c.offset
 
         for c in self.structure.function_inputs:
             if self.owner[c.source] != MASTER:
@@ -1135,6 +1131,10 @@ class ParallelExecution(ExecutionBase):
         for c in self.structure.function_outputs:
             if self.owner[c.target] != MASTER:
                 self.entries[(c.target, tuple(c.target_variables), "input")].offset = at(c)
+
+    def _offset_of(self, view: np.ndarray) -> int:
+        """Where a view of the shared memory (a placed function's port or matrix) starts in its values."""
+        return (view.ctypes.data - self.data.ctypes.data) // self.data.itemsize
 
     def _split_functions(self) -> dict[int, list]:
         """The functions each process calculates its own outputs of (:meth:`Function.split`): every output
@@ -1173,8 +1173,7 @@ class ParallelExecution(ExecutionBase):
                                                  for port in part.reads if MASTER in writers.get(port, set()))
             for w, part in split.items():
                 if w != MASTER:
-                    places = [((getattr(f, name).ctypes.data - self.data.ctypes.data) // 8, getattr(f, name).shape)
-                              for name in part.matrices]
+                    places = [(self._offset_of(getattr(f, name)), getattr(f, name).shape) for name in part.matrices]
                     parts.setdefault(w, []).append((part, places, flags[w]))
             own = split.get(MASTER)
             self._own_rows[f.name] = own.bind(*[getattr(f, name) for name in own.matrices]) if own else None

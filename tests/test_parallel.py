@@ -23,6 +23,7 @@ from orchestrator.formation.scenario import ScenarioError, parse_scenario
 from auh_formation.controller import MODE_ADAPTIVE
 from orchestrator.formation.structure import MASTER_WORK, master_share
 from orchestrator.master.algorithm import _FunctionInput, _FunctionOutput
+from orchestrator.master import parallel
 from orchestrator.master.parallel import (MASTER, SPIN_TIMEOUT, Entry, SharedBlock, SharedInteger, _Clock, _SharedTransfers,
                                           assign_owners, check_partition)
 from orchestrator.master.slave import BinaryBlock, SimulationError
@@ -111,6 +112,54 @@ def test_a_lossy_network_with_triggering_equals_one_process_byte_for_byte(tmp_pa
     assert json.dumps(network) == json.dumps(runs[2].summary["network"])
     assert 0 < network["totals"]["lost"] < network["totals"]["broadcasts"] * 2  # the channel did lose some
     assert all(5 <= a["broadcasts"] < 35 for a in network["agents"].values())  # triggered: fewer than every step
+
+
+@pytest.mark.parametrize("agents, workers, algorithm, exchange_period, network", [
+    (16, 2, "gauss-seidel", 0.01, None),  # each process computes its rows of the exchange (D68)
+    (5, 2, "jacobi", 0.03, None),
+    (5, 3, "gauss-seidel", 0.01, None),  # three processes: the exchange whole in the master
+    (5, 2, "gauss-seidel", 0.01, {"seed": 7, "loss": 0.3, "delay": 0.03}),  # the NetworkExchange
+])
+def test_results_equal_one_process_byte_for_byte_with_a_late_process(tmp_path, monkeypatch, agents, workers,
+                                                                    algorithm, exchange_period, network):
+    """At each step one process pauses 2 ms at one point where another one may read or write the shared
+    memory, in turn over the processes and points (parallel.DELAY): a read that races a write then meets
+    the wrong step's values. Checked by hand: with the master's writes to the inputs of a worker's rows of
+    the exchange made before that worker answered (the race D68 fixed) the first case fails here, while
+    every case of the byte-for-byte test above passes."""
+    tables = []
+    for k in (1, workers):
+        raw = copy.deepcopy(ring(agents, k, algorithm, stop_time=0.3, exchange_period=exchange_period).raw)
+        if network:
+            raw["network"] = network
+        monkeypatch.setattr(parallel, "DELAY", 2e-3 if k > 1 else 0.0)
+        result = run_scenario(parse_scenario(raw, ROOT / "scenarios" / "paper_lozenge.toml"), tmp_path / f"w{k}")
+        assert result.complete, result.outcome.error
+        tables.append(((tmp_path / f"w{k}" / "results.csv").read_bytes(), json.dumps(result.summary["agents"]),
+                       (tmp_path / f"w{k}" / "communication.csv").read_bytes()))
+    assert tables[0] == tables[1]  # the rows, the tracking errors of every step, the exchange
+    assert_no_workers_left()
+
+
+@pytest.mark.parametrize("processes", [2, 3])
+def test_the_late_process_and_its_point_take_turns(monkeypatch, processes):
+    """parallel._Pauses: within processes * PAUSE_POINTS steps each process pauses once at each of its
+    points, and one process at one point per step."""
+    slept = []
+    monkeypatch.setattr(parallel.wallclock, "sleep", lambda s: slept.append((me, point, s)))
+    pauses = [parallel._Pauses(0.002, me, processes) for me in range(processes)]
+    for k in range(processes * parallel.PAUSE_POINTS):
+        before = len(slept)
+        for me, pause in enumerate(pauses):
+            pause.step(k)
+            for point in range(parallel.PAUSE_POINTS):
+                pause()
+        assert len(slept) == before + 1
+    assert sorted(slept) == [(me, p, 0.002) for me in range(processes) for p in range(parallel.PAUSE_POINTS)]
+    idle = parallel._Pauses(0.0, 0, processes)
+    idle.step(0)
+    idle()
+    assert len(slept) == processes * parallel.PAUSE_POINTS
 
 
 def test_workers_move_the_weights_through_the_pointer_ports(tmp_path):

@@ -99,6 +99,34 @@ ALIVE_CHECK = 0.05
 #: tries itself (D66)
 TIMED_WAIT = sys.platform != "darwin"
 NAP = 0.0002  # s
+#: s, how long one process pauses at one point of a step where another one may be reading or writing the
+#: shared memory (0: never, the default). For tests: a late process makes a race between the processes
+#: visible, as results that no longer equal one process's. The pauses take turns (:class:`_Pauses`)
+DELAY = 0.0
+#: points of a step at which a process may pause (the master has 8, a worker 5)
+PAUSE_POINTS = 8
+
+
+class _Pauses:
+    """A process's pauses of :data:`DELAY`: at step ``k`` process ``k % processes`` (0 the master, ``w + 1``
+    worker ``w``) pauses at its point ``(k // processes) % PAUSE_POINTS``, so that within
+    ``processes * PAUSE_POINTS`` steps each process has been late at each of its points once while the
+    others ran on. :meth:`step` starts a step; each call is the next point. Nothing if ``delay`` is 0."""
+
+    def __init__(self, delay: float, me: int, processes: int):
+        self.delay, self.me, self.processes = delay, me, processes
+        self.at = self.point = -1
+
+    def step(self, k: int) -> None:
+        if self.delay > 0:
+            late, point = k % self.processes, (k // self.processes) % PAUSE_POINTS
+            self.at, self.point = (point if late == self.me else -1), 0
+
+    def __call__(self) -> None:
+        if self.at >= 0:
+            if self.point == self.at:
+                wallclock.sleep(self.delay)
+            self.point += 1
 
 
 class _Bell:
@@ -472,6 +500,7 @@ class _Partition:
         self.publishers, self.inputs, self.incoming = _Periodic(), [], {}
         self.parts: list[tuple] = []  # (this process's rows of a split function, the flags of their outputs)
         self.data = None
+        self.pause = _Pauses(0.0, 0, 1)  # between the phases of a step (DELAY)
 
     def block(self, simulator: str, variables, binary: str | None = None, every: int = 1):
         """An own simulator's Real block, or (``binary``) the OSMP binary output standing for it
@@ -543,8 +572,10 @@ class _Partition:
         for part, flags in self.parts:
             if self.data[flags].any():  # the master wrote some of these outputs: this process's rows, now
                 part()
+        self.pause()
         for set_input in self.inputs:
             set_input(t)
+        self.pause()
         step_simulators(method, self.order, self.incoming, self.slaves, t, h)
 
     def publish(self, k: int, t: float, flush: bool = False) -> None:
@@ -586,6 +617,8 @@ class _Plan:
     h: float
     log: bool
     spin: float = 0.0  # s, see SPIN_TIMEOUT
+    delay: float = 0.0  # s, see DELAY
+    processes: int = 2  # the master and the workers
 
 
 def _worker_main(plan: _Plan, conn, go: _Bell, done: _Bell) -> None:
@@ -613,6 +646,7 @@ def _worker_main(plan: _Plan, conn, go: _Bell, done: _Bell) -> None:
 
 def _serve(plan: _Plan, conn, go: _Bell, done: _Bell, state: dict, logs: list) -> None:
     partition, clock, parent = state["partition"], _Clock(), multiprocessing.parent_process()
+    pause = partition.pause = _Pauses(plan.delay, plan.index + 1, plan.processes)
     master_alive = parent.is_alive if parent is not None else (lambda: True)  # (None: served in-process, tests)
 
     def attach(name, entries, size, parts):
@@ -627,10 +661,14 @@ def _serve(plan: _Plan, conn, go: _Bell, done: _Bell, state: dict, logs: list) -
     def step():
         k = clock.k
         t = plan.start + k * plan.h
-        answer = _attempt("step", plan, lambda: partition.step(plan.method, k, t, plan.h))
+        pause.step(k)
+        pause()
+        answer = _attempt("step", plan, lambda: partition.step(plan.method, k, t, plan.h))  # (two points inside)
         if answer[0] == "ok":
             clock.k = k + 1
+            pause()
             answer = _attempt("publish", plan, lambda: partition.publish(k + 1, t + plan.h))
+        pause()
         if answer[0] == "ok" and not logs:
             done.ring()
         else:
@@ -764,6 +802,8 @@ class ParallelExecution(ExecutionBase):
         self._prefetch_failure: SimulationError | None = None
         # this process and the workers each on a core of their own: poll, do not sleep, between steps
         self.spin = SPIN_TIMEOUT if len(self.partition) + 1 <= (os.cpu_count() or 1) else 0.0
+        self.delay = DELAY  # read when the execution is made (tests set it)
+        self._pause = _Pauses(self.delay, 0, len(self.partition) + 1)
 
     # -- life cycle ------------------------------------------------------------
     def open(self) -> None:
@@ -773,7 +813,7 @@ class ParallelExecution(ExecutionBase):
             fmus = {Path(self.structure.simulator(n).fmu) for n in names}
             plan = _Plan(index, names, SystemStructure(self.structure.simulators, self.structure.connections),
                          sorted(fmus), self.algorithm.method, self.algorithm.start, self.algorithm.h,
-                         self.log is not None, self.spin)
+                         self.log is not None, self.spin, self.delay, len(self.partition) + 1)
             mine, theirs = context.Pipe()
             go, done = (_Bell(context.Semaphore(0), context.Semaphore(0)) for _ in range(2))
             process = context.Process(target=_worker_main, args=(plan, theirs, go, done), daemon=True,
@@ -788,6 +828,7 @@ class ParallelExecution(ExecutionBase):
             self._done.append(done)
         local = [n for n in self.order if self.owner[n] == MASTER]
         self.local = _Partition(self.structure, local, self.descriptions, self.log)
+        self.local.pause = self._pause
         self._gather(range(len(self.conns)), "loading the FMUs")
 
     def close(self) -> None:
@@ -996,16 +1037,24 @@ class ParallelExecution(ExecutionBase):
         except SimulationError:
             self._settle_quietly()  # t_k was complete: observed, as one process would have
             raise
+        pause = self._pause
+        pause.step(k)
         for w, go in enumerate(self._go):  # a worker that is gone is found waiting for its answer
             go.ring()
             self.pending.add(w)
+        pause()
         # the observers at t_k while the workers step: they publish t_{k+1} into the other slot,
         # and this process's own simulators step only after the observers
         self._settle()
-        local.step(method, k, t, h)
+        pause()
+        local.step(method, k, t, h)  # (two points inside)
+        pause()
         local.publish(k + 1, t + h)
+        pause()
         self._prefetch_inputs(k + 1, t + h)
+        pause()
         self._read_ahead(k + 1, t + h)
+        pause()
         self._finish_step(k)
         # the inputs a worker's rows of a split function read at t_{k+1}: only now, when it has read t_k's
         self._prefetch_inputs(k + 1, t + h, self._prefetch_late)

@@ -13,7 +13,8 @@ FMUs loaded and instantiated, the workers started, the stepping, the results wri
 what it spends before the first step and after the last, ``run_s - wall_s``. ``--json`` prints
 ``{"runs": [{"agents": N, "workers": K, "steps": S, "wall_s": .., "us_per_agent_step": .., "run_s": ..,
 "start_s": ..}, ...]}`` (and, for ``K > 1``, ``ratio_paired``: the median of each run's time over the
-one-process run just before it) with ``load_average`` and ``cores_available``: how many cores the largest K busy processes got
+one-process run just before it, ``ratios_paired_all``: each of those, and with 4 runs or more
+``ratio_paired_quartiles``: their first and third quartile) with ``load_average`` and ``cores_available``: how many cores the largest K busy processes got
 at once, before and after the runs (:func:`cores_available`; 2.0 on two free cores; this VM
 gave 1.5-2.0 within minutes), since a speed-up can only be read against it.
 """
@@ -94,7 +95,12 @@ def measure(agents: int, workers: list[int], stop_time: float, repeat: int) -> l
                      "start_s": statistics.median(b - a for a, b in zip(walls[k], wholes[k])), "wall_s_all": walls[k]})
         if k != 1 and 1 in walls:  # each run against the one-process run just before it: a slow phase
             # of this VM that spans both cancels (the ratio of the medians can pair runs minutes apart)
-            runs[-1]["ratio_paired"] = statistics.median(b / a for a, b in zip(walls[1], walls[k]))
+            ratios = [b / a for a, b in zip(walls[1], walls[k])]
+            runs[-1]["ratio_paired"] = statistics.median(ratios)
+            runs[-1]["ratios_paired_all"] = ratios
+            if len(ratios) >= 4:  # the middle half of them: how far this VM moved the ratio
+                q1, _, q3 = statistics.quantiles(ratios, n=4, method="inclusive")
+                runs[-1]["ratio_paired_quartiles"] = [q1, q3]
     return runs
 
 
@@ -154,6 +160,10 @@ def main(argv=None) -> int:
             runs.append(r)
             if not args.json:
                 paired = f"  {r['ratio_paired']:.3f} of 1 process (paired)" if "ratio_paired" in r else ""
+                if "ratio_paired_quartiles" in r:
+                    paired += " [quartiles {:.3f}, {:.3f}; at or below 0.6 in {} of {}]".format(
+                        *r["ratio_paired_quartiles"], sum(x <= 0.6 for x in r["ratios_paired_all"]),
+                        len(r["ratios_paired_all"]))
                 print(f"N = {n:3d}  K = {r['workers']}  {r['steps']} steps  {r['wall_s']:8.3f} s  "
                       f"{r['us_per_agent_step']:7.1f} us per AUH-step  (whole run {r['run_s']:.2f} s, "
                       f"{r['start_s']:.2f} s of it outside the stepping){paired}", flush=True)

@@ -32,7 +32,7 @@ from . import observers as obs
 from .codegen import assignments, compile_function, compiled_for, matrix_vector, render, returned
 from .errors import ExperienceError, FunnelError, ParameterError
 from .kinematics import body_rate
-from .learning import Experience, WindowAverage, weight_euler_factors, weight_step
+from .learning import Experience, WeightEuler, WindowAverage
 from .performance import ExponentialPerformance, FiniteTimePerformance, first_outside, transform
 from .rbf import NetworkShape, RBFNetwork
 from .vehicles import vehicle
@@ -325,11 +325,9 @@ class FormationController:
         self.tau = np.zeros(6)
         self._S = np.zeros(q)
         self._v = self._alpha = self._y = [0.0] * 6
-        self._scratch = np.zeros((6, q))  # for weight_step
-        # of weight_step, per (h, degree); placeholders of the same types (an FMU state taken before the
-        # first step must restore into a controller that has stepped, and back)
-        self._factors_key, self._h_Gamma = (math.nan, math.nan), [0.0] * 6
-        self._factors = (np.ones((6, 1)), np.zeros((6, 1)))
+        # eq. 31's Euler step, its coefficients set per (h, degree) at the first step (built here: an FMU
+        # state taken before the first step must restore into a controller that has stepped, and back)
+        self._weight_euler = WeightEuler(q)
 
     # -- states and diagnostics as arrays ---------------------------------------------
     x1_hat = property(lambda self: np.array(self._x1), lambda self, v: setattr(self, "_x1", _floats(v)))
@@ -435,13 +433,10 @@ class FormationController:
         self._vt1, self._vt2 = vt1, vt2
 
     def _update_weights(self, h: float, signal: list[float], neighbour_sum, degree: float) -> None:
-        """``W_hat += h W_hat_dot`` (eq. 31), in place, through a preallocated scratch."""
-        p = self.params
-        if self._factors_key != (h, degree):  # they change only with the step size and the degree
-            self._factors_key = (h, degree)
-            self._factors = weight_euler_factors(h, p.Gamma, p.leakage, p.gamma, degree)
-            self._h_Gamma = (h * p.Gamma).tolist()
-        weight_step(self.W_hat, h, self._S, signal, self._h_Gamma, self._factors, neighbour_sum, degree, self._scratch)
+        """``W_hat += h W_hat_dot`` (eq. 31), in place (:class:`~auh_formation.learning.WeightEuler`)."""
+        p, euler = self.params, self._weight_euler
+        euler.prepare(h, p.Gamma, p.leakage, p.gamma, degree)
+        euler(self.W_hat, self._S, signal, neighbour_sum)
 
     def experience(self, source: str = "") -> Experience:
         """The learned ``W_bar`` with its network shape and window."""

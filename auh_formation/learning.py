@@ -46,27 +46,52 @@ def weight_rate(W, S, z2, Gamma, leakage, gamma, neighbour_sum, degree):
     return rate
 
 
-def weight_euler_factors(h, Gamma, leakage, gamma, degree):
-    """``(keep, h gamma)`` of :func:`weight_step`, columns of shape ``(6, 1)``: they change only with ``degree``."""
-    return (1.0 - h * (Gamma * leakage + gamma * degree))[:, None], (h * gamma)[:, None]
+class WeightEuler:
+    """``W += h weight_rate(...)`` (explicit Euler of eq. 31), in place, as one matrix product.
 
+    With ``keep = 1 - h (Gamma sigma + gamma degree)`` the step is
+    ``W keep + (h Gamma z2) S' + h gamma neighbour_sum``, row by row; stacked:
 
-def weight_step(W, h, S, z2, h_Gamma, factors, neighbour_sum, degree, scratch):
-    """``W += h weight_rate(...)`` in place (explicit Euler of eq. 31), regrouped by operand.
+        W_new = [diag(keep) | diag(h gamma) | h Gamma z2] @ [W; neighbour_sum; S']
 
-    ``W (1 - h (Gamma sigma + gamma degree)) + (h Gamma z2) S' + h gamma neighbour_sum`` with
-    ``factors = weight_euler_factors(h, Gamma, leakage, gamma, degree)`` and ``h_Gamma = h Gamma``
-    (6 floats; ``z2`` 6 floats too): three passes over the ``(6, q)`` weights instead of seven,
-    into the preallocated ``scratch`` (same shape). Equal to ``W + h weight_rate(...)`` up to
-    rounding (tests/test_core_speed.py).
+    a ``(6, 13)`` coefficient matrix times a ``(13, q)`` stack, both buffers of this object, so the
+    product is written straight into ``W``: one BLAS call where the grouped form took five numpy
+    passes over the weights (13.8 -> 7.1 us at q = 200, issue 12). The coefficients change only
+    with ``h`` and ``degree`` (:meth:`prepare`); with ``degree = 0`` the consensus rows are zeros.
+    Equal to ``W + h weight_rate(...)`` up to rounding: the product sums each weight's three terms
+    in BLAS's order (tests/test_core_speed.py: within 1e-14 relative, each weight).
     """
-    keep, h_gamma = factors
-    W *= keep
-    # np.outer's own arithmetic (a column times a row) without its Python wrapper
-    W += np.multiply(np.array([a * z for a, z in zip(h_Gamma, z2)])[:, None], S, out=scratch)
-    if degree != 0.0:
-        W += np.multiply(h_gamma, neighbour_sum, out=scratch)
-    return W
+
+    def __init__(self, q: int):
+        self.key = (math.nan, math.nan)  # (h, degree) of the coefficients
+        self.coefficients = np.zeros((6, 13))
+        self.stack = np.zeros((13, q))
+        self.h_Gamma = [0.0] * 6
+        self.degree = 0.0
+
+    def prepare(self, h: float, Gamma, leakage, gamma, degree: float) -> None:
+        """The coefficients for step size ``h`` (s) and ``degree``; ``Gamma``, ``leakage`` (the paper's
+        sigma) and ``gamma`` per sub-network, shape ``(6,)``. Nothing to do if neither changed."""
+        if self.key == (h, degree):
+            return
+        self.key, self.degree = (float(h), float(degree)), float(degree)
+        self.coefficients[:, :6] = np.diag(1.0 - h * (Gamma * leakage + gamma * degree))
+        self.coefficients[:, 6:12] = np.diag(h * gamma) if degree != 0.0 else 0.0
+        if degree == 0.0:
+            self.stack[6:12] = 0.0  # no neighbour sum comes: no term
+        self.h_Gamma = (h * Gamma).tolist()
+
+    def __call__(self, W: np.ndarray, S: np.ndarray, z2, neighbour_sum) -> np.ndarray:
+        """Step ``W`` (shape ``(6, q)``) in place; ``z2`` the 6 signals that multiply ``S(x)`` (the
+        paper's ``z2``, or the DO's ``d_hat``), ``neighbour_sum`` ``sum_k a_ik W_hat_k`` (unused when
+        the degree is 0)."""
+        stack, coefficients = self.stack, self.coefficients
+        stack[:6] = W
+        if self.degree != 0.0:
+            stack[6:12] = neighbour_sum
+        stack[12] = S
+        coefficients[:, 12] = [a * z for a, z in zip(self.h_Gamma, z2)]
+        return np.matmul(coefficients, stack, out=W)
 
 
 class WindowAverage:

@@ -228,7 +228,7 @@ def test_the_caches_stay_bounded():
 # -- the controller: per-DOF floats, regrouped Euler weight step (rounding changes) ----
 from reference_core import ReferenceController  # noqa: E402
 
-from auh_formation.learning import weight_euler_factors, weight_rate, weight_step  # noqa: E402
+from auh_formation.learning import WeightEuler, weight_rate  # noqa: E402
 from auh_formation.rbf import NetworkShape  # noqa: E402
 
 RTOL = 1e-12  # relative to the largest magnitude of each compared vector (issue 12)
@@ -294,15 +294,22 @@ def test_controller_equals_the_previous_formulation_within_1e_12(label, changes,
     assert moved > 1e-6 or params.learning == "off"  # the weights really learned
 
 
-@pytest.mark.parametrize("degree", [0.0, 1.0, 3.0])
-def test_weight_step_is_the_euler_step_of_the_weight_rate(degree):
+@pytest.mark.parametrize("degrees", [[0.0], [1.0], [3.0], [2.0, 0.0, 2.0, 1.0]])
+def test_the_weight_euler_step_is_the_euler_step_of_the_weight_rate(degrees):
+    """WeightEuler (one product of stacked coefficients and operands) against W + h weight_rate, over
+    steps whose degree changes (a node that loses and regains its neighbours: the coefficients follow)."""
     rng = np.random.default_rng(7)
-    W, S, z2, nbr = rng.normal(size=(6, 50)), rng.random(50), rng.normal(size=6), rng.normal(size=(6, 50))
-    Gamma, leak, gamma, h = rng.uniform(0.01, 1.0, 6), rng.uniform(0.0, 0.1, 6), rng.uniform(0.0, 0.5, 6), 0.01
-    expected = W + h * weight_rate(W, S, z2, Gamma, leak, gamma, nbr, degree)
-    got = weight_step(W.copy(), h, S, z2.tolist(), (h * Gamma).tolist(), weight_euler_factors(h, Gamma, leak, gamma, degree),
-                      nbr, degree, np.empty((6, 50)))
-    assert_close_to(got, expected, f"degree {degree}")
+    W, Gamma = rng.normal(size=(6, 50)), rng.uniform(0.01, 1.0, 6)
+    leak, gamma, h = rng.uniform(0.0, 0.1, 6), rng.uniform(0.0, 0.5, 6), 0.01
+    euler = WeightEuler(50)
+    got = W.copy()
+    for degree in degrees:
+        S, z2, nbr = rng.random(50), rng.normal(size=6), rng.normal(size=(6, 50))
+        expected = got + h * weight_rate(got, S, z2, Gamma, leak, gamma, nbr, degree)
+        euler.prepare(h, Gamma, leak, gamma, degree)
+        assert euler(got, S, z2.tolist(), nbr if degree else None) is got  # in place
+        assert_close_to(got, expected, f"degree {degree}")
+        np.testing.assert_allclose(got, expected, rtol=1e-14, atol=0)
 
 
 # -- the controller's per-DOF equations compiled with its gains (D57) ------------------

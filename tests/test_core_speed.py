@@ -312,6 +312,49 @@ def test_the_weight_euler_step_is_the_euler_step_of_the_weight_rate(degrees):
         np.testing.assert_allclose(got, expected, rtol=1e-14, atol=0)
 
 
+@pytest.mark.parametrize("degrees", [[0.0], [2.0], [2.0, 0.0, 1.0]])
+def test_a_controller_state_taken_before_the_first_step_restores_after_it_and_back(degrees):
+    """The weight step's coefficients and buffers (WeightEuler) exist from the start with their types:
+    a serialised state of a fresh controller restores into one that has stepped, and a stepped one's
+    into a fresh one, and both then step as the controller they came from, bit for bit."""
+    import copy
+
+    from auh_formation.fmi_ports import PortMap, deserialize, serialize
+
+    class Holder:
+        def __init__(self, core):
+            self.vars, self.core = {}, core
+
+    lead, x = paper_orbit(), np.r_[20.0, -29.0, 0.0, 0.0, 0.0, 0.0]
+
+    def make():
+        core = FormationController(ControllerParameters(eta_star=np.array([0.0, 5.0, 0.0, 0.0, 0.0, 0.0])))
+        core.initialize(0.0, x, *lead(0.0)[:2])
+        return core
+
+    def run(core, first, steps):
+        taus = []
+        for k in range(first, first + steps):
+            t, degree = k * H, degrees[k % len(degrees)]
+            eta_d, eta_d_dot, _ = lead(t)
+            neighbours = 0.3 * np.sin(t) * np.ones((6, core.params.network.q)) if degree else None
+            taus.append(core.step(t, H, x, eta_d, eta_d_dot, neighbours, np.float64(degree)).copy())
+        return np.array(taus), core.W_hat.copy()
+
+    fresh = PortMap(Holder(make()))
+    before = serialize(fresh.get_state(["core"]))
+    stepped = PortMap(Holder(make()))
+    run(stepped.slave.core, 0, 7)
+    after = serialize(stepped.get_state(["core"]))
+    going_on = copy.deepcopy(stepped.slave.core)
+    stepped.set_state(deserialize(before).into(stepped.get_state(["core"])))  # back to the start
+    for got, want in zip(run(stepped.slave.core, 0, 20), run(make(), 0, 20)):
+        assert_array_equal(got, want)
+    fresh.set_state(deserialize(after).into(fresh.get_state(["core"])))  # on from step 7
+    for got, want in zip(run(fresh.slave.core, 7, 20), run(going_on, 7, 20)):
+        assert_array_equal(got, want)
+
+
 # -- the controller's per-DOF equations compiled with its gains (D57) ------------------
 from auh_formation import observers as obs  # noqa: E402
 from auh_formation.codegen import render  # noqa: E402

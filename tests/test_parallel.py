@@ -127,7 +127,8 @@ def test_results_equal_one_process_byte_for_byte_with_a_late_process(tmp_path, m
     the wrong step's values. Checked by hand: with the master's writes to the inputs of a worker's rows of
     the exchange made before that worker answered (the race D68 fixed) the first case fails here, while
     every case of the byte-for-byte test above passes."""
-    tables = []
+    tables, paused, sleep = [], [], parallel.wallclock.sleep
+    monkeypatch.setattr(parallel.wallclock, "sleep", lambda s: (paused.append(s), sleep(s)))
     for k in (1, workers):
         raw = copy.deepcopy(ring(agents, k, algorithm, stop_time=0.3, exchange_period=exchange_period).raw)
         if network:
@@ -135,6 +136,8 @@ def test_results_equal_one_process_byte_for_byte_with_a_late_process(tmp_path, m
         monkeypatch.setattr(parallel, "DELAY", 2e-3 if k > 1 else 0.0)
         result = run_scenario(parse_scenario(raw, ROOT / "scenarios" / "paper_lozenge.toml"), tmp_path / f"w{k}")
         assert result.complete, result.outcome.error
+        if k > 1:  # the master paused at every step of its turn (each of its points was reached)
+            assert paused.count(2e-3) == len(range(0, result.outcome.steps, workers))
         tables.append(((tmp_path / f"w{k}" / "results.csv").read_bytes(), json.dumps(result.summary["agents"]),
                        (tmp_path / f"w{k}" / "communication.csv").read_bytes()))
     assert tables[0] == tables[1]  # the rows, the tracking errors of every step, the exchange
@@ -143,23 +146,25 @@ def test_results_equal_one_process_byte_for_byte_with_a_late_process(tmp_path, m
 
 @pytest.mark.parametrize("processes", [2, 3])
 def test_the_late_process_and_its_point_take_turns(monkeypatch, processes):
-    """parallel._Pauses: within processes * PAUSE_POINTS steps each process pauses once at each of its
-    points, and one process at one point per step."""
+    """parallel._Pauses: one process at one point per step, and within processes * points steps each
+    process has paused once at each of its points (the master's 8, a worker's 5)."""
     slept = []
     monkeypatch.setattr(parallel.wallclock, "sleep", lambda s: slept.append((me, point, s)))
-    pauses = [parallel._Pauses(0.002, me, processes) for me in range(processes)]
-    for k in range(processes * parallel.PAUSE_POINTS):
+    points = [parallel.MASTER_POINTS] + [parallel.WORKER_POINTS] * (processes - 1)
+    pauses = [parallel._Pauses(0.002, me, processes, n) for me, n in enumerate(points)]
+    steps = processes * parallel.MASTER_POINTS * parallel.WORKER_POINTS
+    for k in range(steps):
         before = len(slept)
         for me, pause in enumerate(pauses):
             pause.step(k)
-            for point in range(parallel.PAUSE_POINTS):
+            for point in range(points[me]):
                 pause()
         assert len(slept) == before + 1
-    assert sorted(slept) == [(me, p, 0.002) for me in range(processes) for p in range(parallel.PAUSE_POINTS)]
-    idle = parallel._Pauses(0.0, 0, processes)
+    assert sorted(set(slept)) == [(me, p, 0.002) for me in range(processes) for p in range(points[me])]
+    idle = parallel._Pauses(0.0, 0, processes, 8)
     idle.step(0)
     idle()
-    assert len(slept) == processes * parallel.PAUSE_POINTS
+    assert len(slept) == steps
 
 
 def test_workers_move_the_weights_through_the_pointer_ports(tmp_path):

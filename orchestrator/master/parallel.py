@@ -103,23 +103,23 @@ NAP = 0.0002  # s
 #: shared memory (0: never, the default). For tests: a late process makes a race between the processes
 #: visible, as results that no longer equal one process's. The pauses take turns (:class:`_Pauses`)
 DELAY = 0.0
-#: points of a step at which a process may pause (the master has 8, a worker 5)
-PAUSE_POINTS = 8
+#: points of a step at which the master and a worker pause (the calls of their ``_Pauses`` in a step)
+MASTER_POINTS, WORKER_POINTS = 8, 5
 
 
 class _Pauses:
     """A process's pauses of :data:`DELAY`: at step ``k`` process ``k % processes`` (0 the master, ``w + 1``
-    worker ``w``) pauses at its point ``(k // processes) % PAUSE_POINTS``, so that within
-    ``processes * PAUSE_POINTS`` steps each process has been late at each of its points once while the
-    others ran on. :meth:`step` starts a step; each call is the next point. Nothing if ``delay`` is 0."""
+    worker ``w``) pauses at its point ``(k // processes) % points``, so that within ``processes * points``
+    steps each process has been late at each of its ``points`` once while the others ran on. :meth:`step`
+    starts a step; each call is the next point. Nothing if ``delay`` is 0 (a comparison a call)."""
 
-    def __init__(self, delay: float, me: int, processes: int):
-        self.delay, self.me, self.processes = delay, me, processes
+    def __init__(self, delay: float, me: int, processes: int, points: int):
+        self.delay, self.me, self.processes, self.points = delay, me, processes, points
         self.at = self.point = -1
 
     def step(self, k: int) -> None:
         if self.delay > 0:
-            late, point = k % self.processes, (k // self.processes) % PAUSE_POINTS
+            late, point = k % self.processes, (k // self.processes) % self.points
             self.at, self.point = (point if late == self.me else -1), 0
 
     def __call__(self) -> None:
@@ -500,7 +500,7 @@ class _Partition:
         self.publishers, self.inputs, self.incoming = _Periodic(), [], {}
         self.parts: list[tuple] = []  # (this process's rows of a split function, the flags of their outputs)
         self.data = None
-        self.pause = _Pauses(0.0, 0, 1)  # between the phases of a step (DELAY)
+        self.pause = _Pauses(0.0, 0, 1, 1)  # between the phases of a step (DELAY)
 
     def block(self, simulator: str, variables, binary: str | None = None, every: int = 1):
         """An own simulator's Real block, or (``binary``) the OSMP binary output standing for it
@@ -646,7 +646,7 @@ def _worker_main(plan: _Plan, conn, go: _Bell, done: _Bell) -> None:
 
 def _serve(plan: _Plan, conn, go: _Bell, done: _Bell, state: dict, logs: list) -> None:
     partition, clock, parent = state["partition"], _Clock(), multiprocessing.parent_process()
-    pause = partition.pause = _Pauses(plan.delay, plan.index + 1, plan.processes)
+    pause = partition.pause = _Pauses(plan.delay, plan.index + 1, plan.processes, WORKER_POINTS)
     master_alive = parent.is_alive if parent is not None else (lambda: True)  # (None: served in-process, tests)
 
     def attach(name, entries, size, parts):
@@ -803,7 +803,7 @@ class ParallelExecution(ExecutionBase):
         # this process and the workers each on a core of their own: poll, do not sleep, between steps
         self.spin = SPIN_TIMEOUT if len(self.partition) + 1 <= (os.cpu_count() or 1) else 0.0
         self.delay = DELAY  # read when the execution is made (tests set it)
-        self._pause = _Pauses(self.delay, 0, len(self.partition) + 1)
+        self._pause = _Pauses(self.delay, 0, len(self.partition) + 1, MASTER_POINTS)
 
     # -- life cycle ------------------------------------------------------------
     def open(self) -> None:

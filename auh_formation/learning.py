@@ -67,18 +67,18 @@ class WeightEuler:
         self.coefficients = np.zeros((6, 13))
         self.stack = np.zeros((13, q))
         self.h_Gamma = [0.0] * 6
-        self.degree = 0.0
 
     def prepare(self, h: float, Gamma, leakage, gamma, degree: float) -> None:
         """The coefficients for step size ``h`` (s) and ``degree``; ``Gamma``, ``leakage`` (the paper's
         sigma) and ``gamma`` per sub-network, shape ``(6,)``. Nothing to do if neither changed."""
         if self.key == (h, degree):
             return
-        self.key, self.degree = (float(h), float(degree)), float(degree)
+        self.key = (float(h), float(degree))
         self.coefficients[:, :6] = np.diag(1.0 - h * (Gamma * leakage + gamma * degree))
-        self.coefficients[:, 6:12] = np.diag(h * gamma) if degree != 0.0 else 0.0
-        if degree == 0.0:
-            self.stack[6:12] = 0.0  # no neighbour sum comes: no term
+        if degree != 0.0:
+            self.coefficients[:, 6:12] = np.diag(h * gamma)
+        else:  # no neighbour sum comes: no term
+            self.coefficients[:, 6:12] = self.stack[6:12] = 0.0
         self.h_Gamma = (h * Gamma).tolist()
 
     def __call__(self, W: np.ndarray, S: np.ndarray, z2, neighbour_sum) -> np.ndarray:
@@ -87,7 +87,7 @@ class WeightEuler:
         the degree is 0)."""
         stack, coefficients = self.stack, self.coefficients
         stack[:6] = W
-        if self.degree != 0.0:
+        if self.key[1] != 0.0:  # the degree
             stack[6:12] = neighbour_sum
         stack[12] = S
         coefficients[:, 12] = [a * z for a, z in zip(self.h_Gamma, z2)]

@@ -802,8 +802,8 @@ class ParallelExecution(ExecutionBase):
         self._prefetch_failure: SimulationError | None = None
         # this process and the workers each on a core of their own: poll, do not sleep, between steps
         self.spin = SPIN_TIMEOUT if len(self.partition) + 1 <= (os.cpu_count() or 1) else 0.0
-        self.delay = DELAY  # read when the execution is made (tests set it)
-        self._pause = _Pauses(self.delay, 0, len(self.partition) + 1, MASTER_POINTS)
+        # DELAY is read when the execution is made (tests set it)
+        self._pause = _Pauses(DELAY, 0, len(self.partition) + 1, MASTER_POINTS)
 
     # -- life cycle ------------------------------------------------------------
     def open(self) -> None:
@@ -813,7 +813,7 @@ class ParallelExecution(ExecutionBase):
             fmus = {Path(self.structure.simulator(n).fmu) for n in names}
             plan = _Plan(index, names, SystemStructure(self.structure.simulators, self.structure.connections),
                          sorted(fmus), self.algorithm.method, self.algorithm.start, self.algorithm.h,
-                         self.log is not None, self.spin, self.delay, len(self.partition) + 1)
+                         self.log is not None, self.spin, self._pause.delay, self._pause.processes)
             mine, theirs = context.Pipe()
             go, done = (_Bell(context.Semaphore(0), context.Semaphore(0)) for _ in range(2))
             process = context.Process(target=_worker_main, args=(plan, theirs, go, done), daemon=True,

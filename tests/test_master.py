@@ -92,6 +92,9 @@ def test_adjacency_sum_equals_the_neighbour_sums_and_reports_only_affected_recei
     assert f.calculate(0.0, {"in[0]"}) == {"out[1]"}
     assert f.calculate(0.0, {"in[1]"}) == {"out[0]", "out[2]"}
     assert f.calculate(0.0, set()) == ()
+    # every input changed (an adaptive exchange's step, answered from a set built once): AUH 3 receives nothing
+    assert f.calculate(0.0, {f"in[{k}]" for k in range(4)}) == {"out[0]", "out[1]", "out[2]"}
+    assert f.calculate(0.0, ["in[0]", "in[0]", "in[1]", "in[2]"]) == {"out[0]", "out[1]", "out[2]"}  # a list
 
 
 def _graph(kind: str, n: int, rng) -> np.ndarray:
@@ -160,8 +163,11 @@ def test_an_adjacency_sum_split_into_blocks_of_rows_computes_each_block_as_the_w
         assert np.isnan(f.Y[:first]).all() and np.isnan(f.Y[stop:]).all()  # nothing else written
         assert part.reads == {f"in[{k}]" for k in range(n) if A[first:stop, k].any()}
     assert f.split(["out[0]", "out[2]"]) is None and f.split([]) is None  # not one contiguous block
-    for changed in (None, set(), {"in[0]"}, {"in[1]", f"in[{n - 1}]"}):
+    every = {f"in[{k}]" for k in range(n)}
+    for changed in (None, set(), {"in[0]"}, {"in[1]", f"in[{n - 1}]"}, every, every - {"in[0]"}):
         assert f.reports(changed) == f.calculate(0.0, changed) if changed != set() else f.calculate(0.0, changed) == ()
+        if changed:  # the receivers of the changed inputs, from the adjacency's columns
+            assert f.reports(changed) == {f"out[{i}]" for port in changed for i in np.flatnonzero(A[:, int(port[3:-1])])}
 
 
 @pytest.mark.parametrize("X_shape, out_shape, message", [

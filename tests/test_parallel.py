@@ -251,8 +251,13 @@ def test_the_workers_compute_their_own_rows_of_the_exchange(agents, workers, spl
             own = calculation.own
             assert (own.first, own.rows) == (agents - master_share(agents, workers), master_share(agents, workers))
             assert not {i.port for i in early} & late
+            # D70: the master's rows after the ring (its controllers take W_sum through their pointers), and the
+            # one worker, whose inputs they read, waits for its bell before it publishes
+            assert calculation.after_ring and execution._after_ring == [calculation]
+            assert execution._rows_readers == [0] and not calculation.due
         else:
             assert calculation is form.structure.functions[0]
+            assert execution._after_ring == [] and execution._rows_readers == []
     assert_no_workers_left()
 
 
@@ -627,7 +632,8 @@ def test_a_worker_s_step_letter_larger_than_the_pipe_reaches_the_master():
 
     plan = _Plan(0, ["auh1_plant"], None, [], "gauss-seidel", 0.0, 0.01, True)
     state = {"partition": LoudPartition(), "memory": None}
-    worker = threading.Thread(target=_serve, args=(plan, worker_end, go, done, state, logs), daemon=True)
+    rows = _Bell(context.Semaphore(0), None)  # (not attached: the worker does not wait for it)
+    worker = threading.Thread(target=_serve, args=(plan, worker_end, go, done, rows, state, logs), daemon=True)
     worker.start()
     go.ring()  # a step
     deadline = time.monotonic() + 10  # a worker that wrote before it rang blocks: fail, do not hang

@@ -254,6 +254,8 @@ class AdjacencySum(Function):
         self.X = self._rows("X", list(self.inputs))
         self.Y = self._rows("Y", list(self.outputs))
         self._receivers = {f"in[{k}]": tuple(f"out[{i}]" for i in np.flatnonzero(A[:, k])) for k in range(n)}
+        # what every input changed reports (each step of an adaptive exchange): built once
+        self._every_receiver = frozenset(port for ports in self._receivers.values() for port in ports)
 
     def calculate(self, t, changed=None):
         return self.calculate_part(self._product, changed)
@@ -271,6 +273,8 @@ class AdjacencySum(Function):
     def reports(self, changed):
         if changed is None:
             return None
+        if len(changed) == len(self._receivers) and self._receivers.keys() >= set(changed):
+            return self._every_receiver
         return {port for name in changed for port in self._receivers[name]}
 
     def split(self, outputs):

@@ -17,10 +17,13 @@ worker (a formation's master steps a share of the agents itself, see
    outputs (with a "set me" flag) into shared memory; a function that splits by rows
    (:meth:`~orchestrator.master.functions.Function.split`) it calculates for its own
    simulators only, and each worker calculates its rows at the start of its step (D68);
+   where its own simulators take their rows through binary inputs, it only reports and
+   flags here and computes its rows right after step 2's ring (D70);
 2. it rings each worker's ``go`` semaphore (:class:`_Bell`); every worker steps its simulators in the global
    order (Gauss-Seidel or Jacobi, :func:`~orchestrator.master.algorithm.step_simulators`),
    reading the outputs of other processes at ``t_k`` from shared memory, and then
-   *publishes* its outputs at ``t_{k+1}``;
+   *publishes* its outputs at ``t_{k+1}`` (a worker whose inputs the master's rows of step 1 read,
+   after the master's ``rows`` bell, rung once the rows are computed);
 3. meanwhile the master runs the observers at ``t_k`` (deferred from the end of step
    ``k - 1``: its own simulators have not stepped yet, and the workers publish into the
    other slot), then steps its own simulators the same way and reads their function inputs
@@ -433,7 +436,9 @@ class _SharedTransfers:
         self.inputs[0].source.get(t)  # after a failure, or once closed: the error one input would raise
         counts = self.data[self.counter_at[self.clock.k % 2]]
         moved = counts != self.seen
-        self.seen[moved] = counts[moved]
+        self.seen[:] = counts  # (the same as taking the moved ones: the others are equal)
+        if moved.all():  # (an adaptive exchange, every step)
+            return self.ports
         return [self.ports[i] for i in np.flatnonzero(moved)]
 
     def write(self, t: float, written) -> None:
@@ -448,13 +453,27 @@ class _SharedTransfers:
 class _SplitCalculation:
     """A split function as the parallel master calculates it (D68): its own rows only (``own``, or none);
     each worker calculates its rows at the start of its step when the master raised one of their flags,
-    which happens for the outputs this calculation reports, as the whole function would report them."""
+    which happens for the outputs this calculation reports, as the whole function would report them.
 
-    def __init__(self, function, own):
+    With ``after_ring`` (D70) the calculation only reports, and the master computes its rows in
+    :meth:`finish`, once it has rung the workers: its own simulators read them only when they step.
+    """
+
+    def __init__(self, function, own, after_ring: bool = False):
         self.function, self.own, self.period, self.name = function, own, function.period, function.name
+        self.after_ring, self.due = after_ring, False
 
     def calculate(self, t: float, changed=None):
-        return self.function.calculate_part(self.own, changed)
+        if not self.after_ring:
+            return self.function.calculate_part(self.own, changed)
+        self.due = changed is None or bool(changed)  # (as calculate_part computes)
+        return self.function.reports(changed) if self.due else ()
+
+    def finish(self) -> None:
+        """The master's rows, if the last :meth:`calculate` left them to compute."""
+        if self.due:
+            self.due = False
+            self.own()
 
 
 class _Prefetched:
@@ -621,7 +640,7 @@ class _Plan:
     processes: int = 2  # the master and the workers
 
 
-def _worker_main(plan: _Plan, conn, go: _Bell, done: _Bell) -> None:
+def _worker_main(plan: _Plan, conn, go: _Bell, done: _Bell, rows: _Bell) -> None:
     """A worker: serve the master's commands and steps (rung on the ``go`` semaphore, answered on
     ``done``, D66) until the quit byte or the master's end; then the process ends without the C
     libraries' destructors (:func:`exit_skipping_library_teardown`)."""
@@ -632,7 +651,7 @@ def _worker_main(plan: _Plan, conn, go: _Bell, done: _Bell) -> None:
     try:
         if _answer(conn, "load", plan, logs, lambda: state.update(partition=_Partition(
                 plan.structure, plan.names, read_descriptions(plan.fmus), log))):
-            _serve(plan, conn, go, done, state, logs)
+            _serve(plan, conn, go, done, rows, state, logs)
     except (EOFError, BrokenPipeError):
         pass  # the master is gone
     finally:
@@ -644,12 +663,15 @@ def _worker_main(plan: _Plan, conn, go: _Bell, done: _Bell) -> None:
     exit_skipping_library_teardown(0)
 
 
-def _serve(plan: _Plan, conn, go: _Bell, done: _Bell, state: dict, logs: list) -> None:
+def _serve(plan: _Plan, conn, go: _Bell, done: _Bell, rows: _Bell, state: dict, logs: list) -> None:
     partition, clock, parent = state["partition"], _Clock(), multiprocessing.parent_process()
+    waits_for_rows = False  # whether the master's rows of a split exchange read this worker's inputs (D70)
     pause = partition.pause = _Pauses(plan.delay, plan.index + 1, plan.processes, WORKER_POINTS)
     master_alive = parent.is_alive if parent is not None else (lambda: True)  # (None: served in-process, tests)
 
-    def attach(name, entries, size, parts):
+    def attach(name, entries, size, parts, master_reads):
+        nonlocal waits_for_rows
+        waits_for_rows = master_reads
         state["memory"], data = _open_shared(size, name)
         partition.attach(data, entries, plan.index, clock)
         partition.bind_parts(parts)
@@ -658,12 +680,17 @@ def _serve(plan: _Plan, conn, go: _Bell, done: _Bell, state: dict, logs: list) -
     def now():
         return plan.start + clock.k * plan.h
 
-    def step():
+    def step() -> bool:
+        """Step ``k``; False if the master is gone."""
         k = clock.k
         t = plan.start + k * plan.h
         pause.step(k)
         pause()
         answer = _attempt("step", plan, lambda: partition.step(plan.method, k, t, plan.h))  # (two points inside)
+        # the master computes its rows of t_k from this worker's inputs while it steps: publish new ones
+        # only after its bell, rung once a step (D70; a failed step takes it too, to stay in step)
+        if waits_for_rows and not rows.wait(plan.spin, master_alive):
+            return False
         if answer[0] == "ok":
             clock.k = k + 1
             pause()
@@ -674,12 +701,14 @@ def _serve(plan: _Plan, conn, go: _Bell, done: _Bell, state: dict, logs: list) -
         else:
             done.ring(letter=True)
             _reply(conn, answer, logs)
+        return True
 
     while True:
         if not go.wait(plan.spin, master_alive):
             return  # the master is gone
         if not go.letter():  # rung without a letter: a step
-            step()
+            if not step():
+                return
             continue
         message = conn.recv_bytes()
         if message == QUIT:
@@ -781,6 +810,7 @@ class ParallelExecution(ExecutionBase):
         self.conns: list = []
         self._go: list[_Bell] = []  # per worker: rung for each step and after each command (D66)
         self._done: list[_Bell] = []  # per worker: rung by it after each step
+        self._rows: list[_Bell] = []  # per worker: rung after the master computed its rows of a step (D70)
         self.pending: set[int] = set()  # workers owing the answer to a step
         self._rung: dict[int, bool] = {}  # of those, whose ring was taken: whether a letter is still to be read
         self.local: _Partition | None = None
@@ -797,6 +827,9 @@ class ParallelExecution(ExecutionBase):
         self._placed: list = []  # the functions whose ports are in the shared memory
         self._own_rows: dict = {}  # split function -> the master's part of it, or None (_split_functions)
         self._late_ports: dict = {}  # split function -> the master's input ports a worker's part reads
+        self._after_ring: list = []  # the _SplitCalculations whose master rows come after the workers' ring
+        self._after_ring_names: set = set()  # the split functions computed so (_split_functions, D70)
+        self._rows_readers: list[int] = []  # the workers whose inputs those rows read: they wait for them
         self._flushed_at: int | None = None  # the step the workers last published everything at
         self.functions: list = []
         self._prefetch_failure: SimulationError | None = None
@@ -816,7 +849,8 @@ class ParallelExecution(ExecutionBase):
                          self.log is not None, self.spin, self._pause.delay, self._pause.processes)
             mine, theirs = context.Pipe()
             go, done = (_Bell(context.Semaphore(0), context.Semaphore(0)) for _ in range(2))
-            process = context.Process(target=_worker_main, args=(plan, theirs, go, done), daemon=True,
+            rows = _Bell(context.Semaphore(0), None)  # (never rung with a letter)
+            process = context.Process(target=_worker_main, args=(plan, theirs, go, done, rows), daemon=True,
                                       name=f"cosim-worker-{index + 1}")
             # a spawned worker inherits os.environ; a thread count the user set stays
             with temporary_environment({k: os.environ.get(k, v) for k, v in SINGLE_THREADED_BLAS.items()}):
@@ -826,6 +860,7 @@ class ParallelExecution(ExecutionBase):
             self.conns.append(mine)
             self._go.append(go)
             self._done.append(done)
+            self._rows.append(rows)
         local = [n for n in self.order if self.owner[n] == MASTER]
         self.local = _Partition(self.structure, local, self.descriptions, self.log)
         self.local.pause = self._pause
@@ -852,7 +887,7 @@ class ParallelExecution(ExecutionBase):
         for conn in self.conns:
             conn.close()
         self.processes, self.conns, self.pending, self._rung = [], [], set(), {}
-        self._go, self._done = [], []
+        self._go, self._done, self._rows = [], [], []
         if self.local is not None:
             self.local.close()
             self.local = None
@@ -950,12 +985,16 @@ class ParallelExecution(ExecutionBase):
     # -- running ---------------------------------------------------------------
     def _start_run(self) -> None:
         self._deferred = self._prefetch_failure = self._read_failure = self._flushed_at = None
-        self.functions, self._prefetch, self._prefetch_late = [], [], []
+        self.functions, self._prefetch, self._prefetch_late, self._after_ring = [], [], [], []
         for f, inputs, outputs, gated in self._attach():
             moved = _SharedTransfers.of(inputs, outputs, self.data, self.clock)
             rest = [i for i in inputs if i not in moved.inputs]
             own = [_Prefetched(i) if not isinstance(i.source, SharedBlock) else i for i in rest]
-            calculation = _SplitCalculation(f, self._own_rows[f.name]) if f.name in self._own_rows else f
+            calculation = f
+            if f.name in self._own_rows:
+                calculation = _SplitCalculation(f, self._own_rows[f.name], f.name in self._after_ring_names)
+                if calculation.after_ring:
+                    self._after_ring.append(calculation)
             self.functions.append((calculation, own, [o for o in outputs if o not in moved.outputs], gated, moved))
             prefetched = [i for i in own if isinstance(i, _Prefetched)]
             late = self._late_ports.get(f.name, frozenset())
@@ -1043,6 +1082,12 @@ class ParallelExecution(ExecutionBase):
             go.ring()
             self.pending.add(w)
         pause()
+        try:  # this process's rows of a split exchange at t_k, while the workers step (D70)
+            for calculation in self._after_ring:
+                calculation.finish()
+        finally:  # once a step, whatever happened: the workers that wait for it publish after it
+            for w in self._rows_readers:
+                self._rows[w].ring()
         # the observers at t_k while the workers step: they publish t_{k+1} into the other slot,
         # and this process's own simulators step only after the observers
         self._settle()
@@ -1116,7 +1161,8 @@ class ParallelExecution(ExecutionBase):
             self._place_functions(offset)
             parts = self._split_functions()
             for w in range(len(self.conns)):
-                self._send(w, ("attach", self.memory.name, entries, len(self.data), parts.get(w, [])))
+                self._send(w, ("attach", self.memory.name, entries, len(self.data), parts.get(w, []),
+                               w in self._rows_readers))
             self.local.attach(self.data, entries, MASTER, self.clock)
             self.local.publish(0, self.start_time)
             self._gather(range(len(self.conns)), "publishing the initial values")
@@ -1226,6 +1272,13 @@ class ParallelExecution(ExecutionBase):
                     parts.setdefault(w, []).append((part, places, flags[w]))
             own = split.get(MASTER)
             self._own_rows[f.name] = own.bind(*[getattr(f, name) for name in own.matrices]) if own else None
+            # the master's rows after the workers' ring (D70) when its own simulators take them through
+            # binary inputs, which read the port at their doStep (a Real input is set with the values)
+            if own is not None and all(c.binary for c in self.structure.function_outputs
+                                       if c.function == f.name and self.owner[c.target] == MASTER):
+                self._after_ring_names.add(f.name)
+                readers = {w for port in own.reads for w in writers.get(port, ()) if w != MASTER}
+                self._rows_readers = sorted(set(self._rows_readers) | readers)
         return parts
 
     def _release_functions(self) -> None:
@@ -1234,6 +1287,7 @@ class ParallelExecution(ExecutionBase):
             f.place(np.zeros)
             f.placed_in = None
         self._placed, self._own_rows, self._late_ports = [], {}, {}
+        self._after_ring, self._after_ring_names, self._rows_readers = [], set(), []
         self.functions, self._prefetch, self._prefetch_late = [], [], []
 
     def _layout(self) -> None:

@@ -95,6 +95,7 @@ def test_adjacency_sum_equals_the_neighbour_sums_and_reports_only_affected_recei
     # every input changed (an adaptive exchange's step, answered from a set built once): AUH 3 receives nothing
     assert f.calculate(0.0, {f"in[{k}]" for k in range(4)}) == {"out[0]", "out[1]", "out[2]"}
     assert f.calculate(0.0, ["in[0]", "in[0]", "in[1]", "in[2]"]) == {"out[0]", "out[1]", "out[2]"}  # a list
+    assert f.calculate(0.0, ["in[2]", "in[2]", "in[2]", "in[2]"]) == {"out[1]"}  # as many names as inputs, one input
 
 
 def _graph(kind: str, n: int, rng) -> np.ndarray:

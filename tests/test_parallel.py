@@ -254,10 +254,65 @@ def test_the_workers_compute_their_own_rows_of_the_exchange(agents, workers, spl
             # D70: the master's rows after the ring (its controllers take W_sum through their pointers), and the
             # one worker, whose inputs they read, waits for its bell before it publishes
             assert calculation.after_ring and execution._after_ring == [calculation]
-            assert execution._rows_readers == [0] and not calculation.due
+            assert execution._rows_readers == {0} and not calculation.due
         else:
             assert calculation is form.structure.functions[0]
-            assert execution._after_ring == [] and execution._rows_readers == []
+            assert execution._after_ring == [] and execution._rows_readers == frozenset()
+    assert_no_workers_left()
+
+
+def test_a_split_exchange_into_real_inputs_keeps_the_master_s_rows_before_the_ring():
+    """D70 only where the master's controllers take W_sum through their pointers: with Real inputs
+    (set with their values at once) the master computes its rows before it rings the worker (D68), and
+    after 10 steps every plant's pose and every controller's tau equal one process's exactly."""
+    import dataclasses
+
+    states = []
+    for k in (1, 2):
+        form = prepare(ring(4, k, stop_time=0.1))
+        outputs = form.structure.function_outputs
+        outputs[:] = [dataclasses.replace(c, binary=None) for c in outputs]
+        with execution_of(form) as execution:
+            execution.initialize()
+            assert execution.run(10).completed
+            if k > 1:
+                ((calculation, *_),) = execution.functions
+                assert calculation.own is not None and not calculation.after_ring
+                assert execution._after_ring == [] and execution._rows_readers == frozenset()
+            states.append([execution.value(f"auh{i}_{role}", f"{name}[{j}]") for i in range(1, 5)
+                           for role, name in (("plant", "eta"), ("controller", "tau")) for j in range(1, 7)])
+    assert states[0] == states[1]
+    assert_no_workers_left()
+
+
+def test_a_step_interrupted_between_the_ring_and_the_rows_bell_leaves_no_worker_waiting():
+    """D70: a Ctrl-C right after the master rang the worker for a step, before its rows bell: the run
+    ends interrupted; the bell still owed is rung before the next command, so a read of the worker
+    answers, and closing lets the worker end by itself (exit code 0, not terminated)."""
+    import threading
+
+    class InterruptAtStep2:  # stands in for the pauses: raises at the master's first point of step 2
+        def step(self, k):
+            self.k, self.points = k, 0
+
+        def __call__(self):
+            self.points += 1
+            if self.k == 2 and self.points == 1:
+                raise KeyboardInterrupt
+
+    form = prepare(ring(4, 2, stop_time=0.05))
+    with execution_of(form) as execution:
+        execution.initialize()
+        execution._pause = InterruptAtStep2()
+        outcome = execution.run(5)
+        assert outcome.interrupted and outcome.steps == 2
+        read = {}
+        reader = threading.Thread(target=lambda: read.update(value=execution.value("auh1_plant", "eta[1]")), daemon=True)
+        reader.start()
+        reader.join(30)  # (a worker left waiting for the bell never answers: fail, do not hang)
+        assert not reader.is_alive() and isinstance(read["value"], float)
+        (process,) = execution.workers
+    assert process.exitcode == 0
     assert_no_workers_left()
 
 

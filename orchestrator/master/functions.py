@@ -99,7 +99,7 @@ class Function:
     def split(self, outputs: Collection[str]):
         """A calculation of only the output ports ``outputs`` that another process can run over the ports
         placed in shared memory (:class:`RowSums`), or None where this function cannot be split so.
-        A function that splits also answers :meth:`calculate_part` and :meth:`reports`."""
+        A function that splits also answers :meth:`calculate_part`, :meth:`reports` and :meth:`part_due`."""
         return None
 
     def calculate_part(self, part, changed: Collection[str] | None = None) -> Collection[str] | None:
@@ -109,6 +109,10 @@ class Function:
 
     def reports(self, changed: Collection[str] | None) -> Collection[str] | None:
         """What :meth:`calculate` returns for ``changed`` (a function that :meth:`split` s)."""
+        raise NotImplementedError
+
+    def part_due(self, changed: Collection[str] | None) -> bool:
+        """Whether :meth:`calculate_part` computes its part for ``changed`` (a function that :meth:`split` s)."""
         raise NotImplementedError
 
     def __repr__(self) -> str:
@@ -264,18 +268,22 @@ class AdjacencySum(Function):
         self.sums(self.X, out=self.Y)
 
     def calculate_part(self, part, changed=None):
-        if changed is not None and not changed:
+        if not self.part_due(changed):
             return ()
         if part is not None:
             part()
         return self.reports(changed)
 
+    def part_due(self, changed):
+        return changed is None or bool(changed)
+
     def reports(self, changed):
         if changed is None:
             return None
-        if len(changed) == len(self._receivers) and self._receivers.keys() >= set(changed):
+        names = changed if isinstance(changed, (set, frozenset)) else set(changed)
+        if len(names) == len(self._receivers) and names <= self._receivers.keys():
             return self._every_receiver
-        return {port for name in changed for port in self._receivers[name]}
+        return {port for name in names for port in self._receivers[name]}
 
     def split(self, outputs):
         """The rows of ``outputs`` (``out[i]`` for ``i`` in one contiguous range), or None for another set."""

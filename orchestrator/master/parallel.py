@@ -22,8 +22,8 @@ worker (a formation's master steps a share of the agents itself, see
 2. it rings each worker's ``go`` semaphore (:class:`_Bell`); every worker steps its simulators in the global
    order (Gauss-Seidel or Jacobi, :func:`~orchestrator.master.algorithm.step_simulators`),
    reading the outputs of other processes at ``t_k`` from shared memory, and then
-   *publishes* its outputs at ``t_{k+1}`` (a worker whose inputs the master's rows of step 1 read,
-   after the master's ``rows`` bell, rung once the rows are computed);
+   *publishes* its outputs at ``t_{k+1}`` (a worker whose inputs the master's rows read: after the
+   master's ``rows`` bell, which it rings once it computed them after the ring);
 3. meanwhile the master runs the observers at ``t_k`` (deferred from the end of step
    ``k - 1``: its own simulators have not stepped yet, and the workers publish into the
    other slot), then steps its own simulators the same way and reads their function inputs
@@ -139,7 +139,8 @@ class _Bell:
 
     The master rings a worker's ``go`` bell for every step, and with a letter for every command; the
     worker rings its ``done`` bell after every step, with a letter when the step has a message (a
-    failure, FMU logs). The letter is written after the ring and read once rung, so a message larger
+    failure, FMU logs). A third bell, ``rows``, never has letters: the master rings it once for each
+    step it rang a worker for whose inputs its rows of a split exchange read (D70). The letter is written after the ring and read once rung, so a message larger
     than the pipe holds flows while it is written.
     """
 
@@ -466,7 +467,7 @@ class _SplitCalculation:
     def calculate(self, t: float, changed=None):
         if not self.after_ring:
             return self.function.calculate_part(self.own, changed)
-        self.due = changed is None or bool(changed)  # (as calculate_part computes)
+        self.due = self.function.part_due(changed)
         return self.function.reports(changed) if self.due else ()
 
     def finish(self) -> None:
@@ -642,7 +643,8 @@ class _Plan:
 
 def _worker_main(plan: _Plan, conn, go: _Bell, done: _Bell, rows: _Bell) -> None:
     """A worker: serve the master's commands and steps (rung on the ``go`` semaphore, answered on
-    ``done``, D66) until the quit byte or the master's end; then the process ends without the C
+    ``done``, D66; before it publishes a step, waiting for ``rows`` if the master said so, D70) until
+    the quit byte or the master's end; then the process ends without the C
     libraries' destructors (:func:`exit_skipping_library_teardown`)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole process group; the master decides
     logs: list = []
@@ -829,7 +831,8 @@ class ParallelExecution(ExecutionBase):
         self._late_ports: dict = {}  # split function -> the master's input ports a worker's part reads
         self._after_ring: list = []  # the _SplitCalculations whose master rows come after the workers' ring
         self._after_ring_names: set = set()  # the split functions computed so (_split_functions, D70)
-        self._rows_readers: list[int] = []  # the workers whose inputs those rows read: they wait for them
+        self._rows_readers: frozenset = frozenset()  # the workers whose inputs those rows read: they wait for them
+        self._rows_owed: set[int] = set()  # of those, the ones rung for the current step and not yet rung rows
         self._flushed_at: int | None = None  # the step the workers last published everything at
         self.functions: list = []
         self._prefetch_failure: SimulationError | None = None
@@ -868,6 +871,7 @@ class ParallelExecution(ExecutionBase):
 
     def close(self) -> None:
         """Stop every worker (quit byte, then terminate, then kill), free every instance; never raises."""
+        self._ring_rows()  # a worker of an interrupted step finishes it and reads the quit byte
         for conn, go in zip(self.conns, self._go):
             go.ring(letter=True)
             try:
@@ -887,7 +891,7 @@ class ParallelExecution(ExecutionBase):
         for conn in self.conns:
             conn.close()
         self.processes, self.conns, self.pending, self._rung = [], [], set(), {}
-        self._go, self._done, self._rows = [], [], []
+        self._go, self._done, self._rows, self._rows_owed = [], [], [], set()
         if self.local is not None:
             self.local.close()
             self.local = None
@@ -1078,16 +1082,18 @@ class ParallelExecution(ExecutionBase):
             raise
         pause = self._pause
         pause.step(k)
-        for w, go in enumerate(self._go):  # a worker that is gone is found waiting for its answer
-            go.ring()
-            self.pending.add(w)
-        pause()
-        try:  # this process's rows of a split exchange at t_k, while the workers step (D70)
-            for calculation in self._after_ring:
+        readers = self._rows_readers
+        try:
+            for w, go in enumerate(self._go):  # a worker that is gone is found waiting for its answer
+                go.ring()
+                self.pending.add(w)
+                if w in readers:
+                    self._rows_owed.add(w)
+            pause()
+            for calculation in self._after_ring:  # this process's rows of a split exchange at t_k (D70)
                 calculation.finish()
-        finally:  # once a step, whatever happened: the workers that wait for it publish after it
-            for w in self._rows_readers:
-                self._rows[w].ring()
+        finally:  # whatever happened: the workers waiting for them publish after it (or _drain, close)
+            self._ring_rows()
         # the observers at t_k while the workers step: they publish t_{k+1} into the other slot,
         # and this process's own simulators step only after the observers
         self._settle()
@@ -1277,8 +1283,7 @@ class ParallelExecution(ExecutionBase):
             if own is not None and all(c.binary for c in self.structure.function_outputs
                                        if c.function == f.name and self.owner[c.target] == MASTER):
                 self._after_ring_names.add(f.name)
-                readers = {w for port in own.reads for w in writers.get(port, ()) if w != MASTER}
-                self._rows_readers = sorted(set(self._rows_readers) | readers)
+                self._rows_readers |= {w for port in own.reads for w in writers.get(port, ()) if w != MASTER}
         return parts
 
     def _release_functions(self) -> None:
@@ -1287,7 +1292,7 @@ class ParallelExecution(ExecutionBase):
             f.place(np.zeros)
             f.placed_in = None
         self._placed, self._own_rows, self._late_ports = [], {}, {}
-        self._after_ring, self._after_ring_names, self._rows_readers = [], set(), []
+        self._after_ring, self._after_ring_names, self._rows_readers = [], set(), frozenset()
         self.functions, self._prefetch, self._prefetch_late = [], [], []
 
     def _layout(self) -> None:
@@ -1367,8 +1372,14 @@ class ParallelExecution(ExecutionBase):
             raise failure
         return results
 
+    def _ring_rows(self) -> None:
+        """Ring the ``rows`` bell of every worker still owed one for the step it was rung for (D70)."""
+        while self._rows_owed:
+            self._rows[self._rows_owed.pop()].ring()
+
     def _drain(self) -> None:
         """Read answers still owed (a step interrupted by Ctrl-C) before a new command."""
+        self._ring_rows()  # (a step interrupted between the ring and the rows: the worker waits for them)
         if self.pending:
             try:
                 list(self._step_answers(set(self.pending), "the interrupted step"))

@@ -291,8 +291,12 @@ def test_a_step_interrupted_between_the_ring_and_the_rows_bell_leaves_no_worker_
     answers, and closing lets the worker end by itself (exit code 0, not terminated)."""
     import threading
 
-    class InterruptAtStep2:  # stands in for the pauses: raises at the master's first point of step 2
+    class InterruptAtStep2(parallel._Pauses):  # the master's pauses: raise at its first point of step 2
+        def __init__(self):
+            super().__init__(0.0, 0, 2, parallel.MASTER_POINTS)
+
         def step(self, k):
+            super().step(k)
             self.k, self.points = k, 0
 
         def __call__(self):
@@ -314,6 +318,72 @@ def test_a_step_interrupted_between_the_ring_and_the_rows_bell_leaves_no_worker_
         (process,) = execution.workers
     assert process.exitcode == 0
     assert_no_workers_left()
+
+
+def test_the_trace_of_a_parallel_run_follows_the_hand_shake(tmp_path, monkeypatch):
+    """parallel.TRACE: each process time-stamps every step on one clock. In every step the master's
+    start, its 8 points and the answer come in order, the worker's start and 5 points too; the worker
+    starts after the master's ring and answers before the master takes the answer, which comes before
+    the next ring; bench_step's parts of a step add up to it. The table equals one process's."""
+    from bench_step import step_parts
+
+    traces = tmp_path / "traces"
+    traces.mkdir()
+    assert run_scenario(ring(5, 1, stop_time=0.05), tmp_path / "one").complete
+    monkeypatch.setattr(parallel, "TRACE", str(traces))
+    result = run_scenario(ring(5, 2, stop_time=0.05), tmp_path / "two")
+    assert result.complete and result.outcome.steps == 5
+    assert (tmp_path / "one" / "results.csv").read_bytes() == (tmp_path / "two" / "results.csv").read_bytes()
+    master, worker = (json.loads((traces / f"trace-{me}.json").read_text()) for me in (0, 1))
+    points = [-1, *range(parallel.MASTER_POINTS), -2]
+    assert [(k, p) for k, p, _ in master] == [(k, p) for k in range(5) for p in points]
+    assert [(k, p) for k, p, _ in worker] == [(k, p) for k in range(5) for p in [-1, *range(parallel.WORKER_POINTS)]]
+    for trace in (master, worker):
+        times = [t for *_, t in trace]
+        assert times == sorted(times)
+    m = {(k, p): t for k, p, t in master}
+    w = {(k, p): t for k, p, t in worker}
+    for k in range(5):
+        assert m[k, -1] <= w[k, -1] and w[k, parallel.WORKER_POINTS - 1] <= m[k, -2]
+        if k < 4:
+            assert m[k, -2] <= m[k + 1, -1] <= w[k + 1, -1]
+    parts = step_parts(master, worker)
+    assert sorted(parts) == [0, 1, 2, 3]  # (the last step has no next ring)
+    for p in parts.values():
+        assert_allclose(p["master"] + p["wait"] + p["serial"], p["step"], rtol=1e-12)
+        assert min(p.values()) >= 0.0
+    assert_no_workers_left()
+
+
+def test_bench_step_parts_from_known_time_stamps():
+    """bench_step's parts, kinds and medians of hand-made traces (a step of 1.2 s, the worker waking at
+    0.05 s and answering at 0.9 s, the master's last read ahead at 0.8 s and the answer in at 1.0 s)."""
+    from bench_step import kind_of, step_parts, summarize
+
+    def master(k):
+        start = 1.2 * k
+        return [(k, -1, start), *[(k, p, start + 0.1 * (p + 1)) for p in range(8)], (k, -2, start + 1.0)]
+
+    def worker(k):
+        start = 1.2 * k
+        return [(k, -1, start + 0.05), *[(k, p, start + 0.1 + 0.2 * p) for p in range(5)]]
+
+    parts = step_parts([e for k in range(4) for e in master(k)], [e for k in range(4) for e in worker(k)])
+    assert sorted(parts) == [0, 1, 2]
+    expected = {"step": 1.2, "worker": 0.85, "master": 0.8, "observers": 0.1, "wait": 0.2, "serial": 0.2,
+                "wake": 0.05, "answer": 0.1}
+    for p in parts.values():
+        assert p.keys() == expected.keys()
+        assert_allclose([p[n] for n in expected], list(expected.values()), rtol=1e-12, atol=1e-12)
+    assert [kind_of(k, 10) for k in (0, 1, 8, 9, 10, 19, 20)] == ["row", "other", "other", "before a row", "row",
+                                                                    "before a row", "row"]
+    assert kind_of(3, 1) == "row"  # a row every step: no step before one
+    summary = summarize(parts, 10, 3)  # steps 1 and 2 (step 0 and the last are left out)
+    assert_allclose(summary["parts_us"]["worker"], 0.85e6, rtol=1e-12)
+    assert summary["by_kind_us"].keys() == {"other"}
+    assert_allclose(summary["two_process_step_mean_us"], 1.2e6, rtol=1e-12)
+    with pytest.raises(SystemExit, match="cover no whole step"):
+        summarize(parts, 10, 1)
 
 
 def _shared_function_layout(data, clock, failed):

@@ -66,6 +66,7 @@ ends by itself.
 
 from __future__ import annotations
 
+import json
 import math
 import multiprocessing
 import os
@@ -108,28 +109,53 @@ NAP = 0.0002  # s
 DELAY = 0.0
 #: points of a step at which the master and a worker pause (the calls of their ``_Pauses`` in a step)
 MASTER_POINTS, WORKER_POINTS = 8, 5
+#: a folder (None: off), read when an execution is made: each process then time-stamps the start and the
+#: points of every step (and the master the arrival of the answers) and writes them there as
+#: ``trace-<process>.json`` when it ends, ``[[k, point, perf_counter s], ...]`` (point -1 the start of step k,
+#: -2 the master's answers in); ``benchmarks/bench_step.py`` reads them
+TRACE: str | None = None
 
 
 class _Pauses:
     """A process's pauses of :data:`DELAY`: at step ``k`` process ``k % processes`` (0 the master, ``w + 1``
     worker ``w``) pauses at its point ``(k // processes) % points``, so that within ``processes * points``
     steps each process has been late at each of its ``points`` once while the others ran on. :meth:`step`
-    starts a step; each call is the next point. Nothing if ``delay`` is 0 (a comparison a call)."""
+    starts a step; each call is the next point. Nothing if ``delay`` is 0 (a comparison a call).
 
-    def __init__(self, delay: float, me: int, processes: int, points: int):
+    With ``trace`` (a list) it also time-stamps the start of each step and each point (see :data:`TRACE`).
+    """
+
+    def __init__(self, delay: float, me: int, processes: int, points: int, trace: list | None = None):
         self.delay, self.me, self.processes, self.points = delay, me, processes, points
         self.at = self.point = -1
+        self.trace, self._k, self._n = trace, -1, 0
 
     def step(self, k: int) -> None:
+        if self.trace is not None:
+            self._k, self._n = k, 0
+            self.trace.append((k, -1, wallclock.perf_counter()))
         if self.delay > 0:
             late, point = k % self.processes, (k // self.processes) % self.points
             self.at, self.point = (point if late == self.me else -1), 0
 
     def __call__(self) -> None:
+        if self.trace is not None:
+            self.trace.append((self._k, self._n, wallclock.perf_counter()))
+            self._n += 1
         if self.at >= 0:
             if self.point == self.at:
                 wallclock.sleep(self.delay)
             self.point += 1
+
+    def answered(self) -> None:
+        """The master has every worker's answer to the step (a time stamp when tracing)."""
+        if self.trace is not None:
+            self.trace.append((self._k, -2, wallclock.perf_counter()))
+
+    def write(self, folder: str | None) -> None:
+        """The time stamps into ``folder/trace-<process>.json`` (nothing without a trace or a folder)."""
+        if self.trace and folder:
+            Path(folder, f"trace-{self.me}.json").write_text(json.dumps(self.trace))
 
 
 class _Bell:
@@ -639,6 +665,7 @@ class _Plan:
     spin: float = 0.0  # s, see SPIN_TIMEOUT
     delay: float = 0.0  # s, see DELAY
     processes: int = 2  # the master and the workers
+    trace: str | None = None  # see TRACE
 
 
 def _worker_main(plan: _Plan, conn, go: _Bell, done: _Bell, rows: _Bell) -> None:
@@ -668,7 +695,8 @@ def _worker_main(plan: _Plan, conn, go: _Bell, done: _Bell, rows: _Bell) -> None
 def _serve(plan: _Plan, conn, go: _Bell, done: _Bell, rows: _Bell, state: dict, logs: list) -> None:
     partition, clock, parent = state["partition"], _Clock(), multiprocessing.parent_process()
     waits_for_rows = False  # whether the master's rows of a split exchange read this worker's inputs (D70)
-    pause = partition.pause = _Pauses(plan.delay, plan.index + 1, plan.processes, WORKER_POINTS)
+    pause = partition.pause = _Pauses(plan.delay, plan.index + 1, plan.processes, WORKER_POINTS,
+                                      [] if plan.trace else None)
     master_alive = parent.is_alive if parent is not None else (lambda: True)  # (None: served in-process, tests)
 
     def attach(name, entries, size, parts, master_reads):
@@ -714,6 +742,10 @@ def _serve(plan: _Plan, conn, go: _Bell, done: _Bell, rows: _Bell, state: dict, 
             continue
         message = conn.recv_bytes()
         if message == QUIT:
+            try:
+                pause.write(plan.trace)
+            except OSError:
+                pass  # (a measurement's time stamps)
             return
         else:
             command, *args = pickle.loads(message)
@@ -838,8 +870,9 @@ class ParallelExecution(ExecutionBase):
         self._prefetch_failure: SimulationError | None = None
         # this process and the workers each on a core of their own: poll, do not sleep, between steps
         self.spin = SPIN_TIMEOUT if len(self.partition) + 1 <= (os.cpu_count() or 1) else 0.0
-        # DELAY is read when the execution is made (tests set it)
-        self._pause = _Pauses(DELAY, 0, len(self.partition) + 1, MASTER_POINTS)
+        # DELAY and TRACE are read when the execution is made (tests and bench_step set them)
+        self._pause = _Pauses(DELAY, 0, len(self.partition) + 1, MASTER_POINTS, [] if TRACE else None)
+        self._trace = TRACE
 
     # -- life cycle ------------------------------------------------------------
     def open(self) -> None:
@@ -849,7 +882,7 @@ class ParallelExecution(ExecutionBase):
             fmus = {Path(self.structure.simulator(n).fmu) for n in names}
             plan = _Plan(index, names, SystemStructure(self.structure.simulators, self.structure.connections),
                          sorted(fmus), self.algorithm.method, self.algorithm.start, self.algorithm.h,
-                         self.log is not None, self.spin, self._pause.delay, self._pause.processes)
+                         self.log is not None, self.spin, self._pause.delay, self._pause.processes, self._trace)
             mine, theirs = context.Pipe()
             go, done = (_Bell(context.Semaphore(0), context.Semaphore(0)) for _ in range(2))
             rows = _Bell(context.Semaphore(0), None)  # (never rung with a letter)
@@ -872,6 +905,10 @@ class ParallelExecution(ExecutionBase):
     def close(self) -> None:
         """Stop every worker (quit byte, then terminate, then kill), free every instance; never raises."""
         self._ring_rows()  # a worker of an interrupted step finishes it and reads the quit byte
+        try:
+            self._pause.write(self._trace)
+        except OSError:
+            pass  # (a measurement's time stamps: never a reason to keep workers alive)
         for conn, go in zip(self.conns, self._go):
             go.ring(letter=True)
             try:
@@ -1107,6 +1144,7 @@ class ParallelExecution(ExecutionBase):
         self._read_ahead(k + 1, t + h)
         pause()
         self._finish_step(k)
+        pause.answered()
         # the inputs a worker's rows of a split function read at t_{k+1}: only now, when it has read t_k's
         self._prefetch_inputs(k + 1, t + h, self._prefetch_late)
         self.clock.k = k + 1

@@ -1,0 +1,146 @@
+"""Where a 2-process step goes: time stamps in the master and the worker, part by part.
+
+    python benchmarks/bench_step.py --agents 16 --stop-time 3 [--repeat 3] [--json]
+
+Each repeat runs ``bench_scale``'s ring formation of N AUHs once in one process (its mean step,
+for reference) and once on 2 processes (the master and one worker) with
+:data:`orchestrator.master.parallel.TRACE` set: both processes time-stamp the start and the points
+of every step on one clock (``time.perf_counter``, system-wide on Linux), and the master the
+arrival of the worker's answer. The parts of step ``k`` (us):
+
+* ``step``: from the master's ring of step ``k`` to its ring of step ``k + 1``;
+* ``worker``: the worker's step, from its wake-up to its ring of ``done`` (its agents, its rows of
+  the exchange, publishing);
+* ``master``: the master's own part, from its ring to its last read ahead (the observers of
+  ``t_k``, its agents and the leader, publishing, its reads for the next step); ``observers`` is
+  the observers' share of it;
+* ``wait``: the master waiting for the answer; ``serial``: from the answer to the next ring (the
+  late reads and the exchange's step 1, which both processes wait for);
+* ``wake`` and ``answer``: the two rings' latencies.
+
+Medians over the steps (step 0 and the last left out), for all steps and by kind: the step before
+an output row (both processes read their record buffers), the row (the master's recorder and
+communication monitor) and the others; then the mean step. ``--json`` prints
+``{"runs": [{"agents": N, "one_process_step_us": .., "two_process_step_mean_us": .., "parts_us":
+{part: median}, "by_kind_us": {kind: {part: median}}}, ...]}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from bench_scale import ring_scenario  # noqa: E402
+from orchestrator.master import parallel  # noqa: E402
+from orchestrator.runner import run_scenario  # noqa: E402
+
+START, ANSWERED = -1, -2  # the trace's pseudo-points (parallel.TRACE)
+#: the master's points (parallel.MASTER_POINTS) that bound its parts: after the ring and its rows of the
+#: exchange, after the observers, after its last read ahead; the worker's last point (after publishing)
+RUNG, OBSERVED, READ_AHEAD, PUBLISHED = 0, 1, parallel.MASTER_POINTS - 1, parallel.WORKER_POINTS - 1
+PARTS = ("step", "worker", "master", "observers", "wait", "serial", "wake", "answer")
+
+
+def step_parts(master: list, worker: list) -> dict[int, dict[str, float]]:
+    """The parts (s) of each step both traces cover completely, ``{k: {part: seconds}}`` (see the module
+    docstring); ``master`` and ``worker`` are ``[(k, point, t), ...]`` as :data:`parallel.TRACE` writes them."""
+    m = {(k, point): t for k, point, t in master}
+    w = {(k, point): t for k, point, t in worker}
+    parts = {}
+    for k in sorted({k for k, _ in m}):
+        keys_m = [(k, START), (k, RUNG), (k, OBSERVED), (k, READ_AHEAD), (k, ANSWERED), (k + 1, START)]
+        keys_w = [(k, START), (k, PUBLISHED)]
+        if not all(key in m for key in keys_m) or not all(key in w for key in keys_w):
+            continue
+        parts[k] = {
+            "step": m[k + 1, START] - m[k, START],
+            "worker": w[k, PUBLISHED] - w[k, START],
+            "master": m[k, READ_AHEAD] - m[k, START],
+            "observers": m[k, OBSERVED] - m[k, RUNG],
+            "wait": m[k, ANSWERED] - m[k, READ_AHEAD],
+            "serial": m[k + 1, START] - m[k, ANSWERED],
+            "wake": w[k, START] - m[k, START],
+            "answer": m[k, ANSWERED] - max(w[k, PUBLISHED], m[k, READ_AHEAD]),
+        }
+    return parts
+
+
+def kind_of(k: int, every: int) -> str:
+    """``before a row``, ``row`` or ``other`` for step ``k`` with an output row every ``every`` steps."""
+    if every > 1 and k % every == every - 1:
+        return "before a row"
+    return "row" if k % every == 0 else "other"
+
+
+def summarize(parts: dict[int, dict[str, float]], every: int, last: int) -> dict:
+    """Medians (us) of each part over steps 1 .. ``last - 1``, for all of them and by :func:`kind_of`,
+    and the mean step (us)."""
+    steps = {k: p for k, p in parts.items() if 0 < k < last}
+    if not steps:
+        raise SystemExit("bench_step: the traces cover no whole step (is the run too short?)")
+
+    def medians(ks):
+        return {part: 1e6 * statistics.median(steps[k][part] for k in ks) for part in PARTS}
+
+    kinds: dict[str, list[int]] = {}
+    for k in steps:
+        kinds.setdefault(kind_of(k, every), []).append(k)
+    return {"parts_us": medians(list(steps)), "by_kind_us": {kind: medians(ks) for kind, ks in sorted(kinds.items())},
+            "two_process_step_mean_us": 1e6 * statistics.mean(p["step"] for p in steps.values())}
+
+
+def measure(agents: int, stop_time: float) -> dict:
+    """One run in one process and one traced run on 2 processes; the 2-process step's parts."""
+    with tempfile.TemporaryDirectory(prefix="auh_bench_step_") as out:
+        one = run_scenario(ring_scenario(agents, stop_time, 1), Path(out, "one"))
+        scenario = ring_scenario(agents, stop_time, 2)
+        traces = Path(out, "traces")
+        traces.mkdir()
+        parallel.TRACE = str(traces)
+        try:
+            two = run_scenario(scenario, Path(out, "two"))
+        finally:
+            parallel.TRACE = None
+        for result in (one, two):
+            if not result.complete:
+                raise SystemExit(f"bench_step: N = {agents} failed: {result.outcome.error}")
+        master, worker = (json.loads(Path(traces, f"trace-{me}.json").read_text()) for me in (0, 1))
+    summary = summarize(step_parts(master, worker), scenario.output_every, two.outcome.steps - 1)
+    return {"agents": agents, "steps": two.outcome.steps,
+            "one_process_step_us": 1e6 * one.outcome.wall_time / one.outcome.steps, **summary}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--agents", type=int, default=16, help="formation size N (default 16)")
+    parser.add_argument("--stop-time", type=float, default=3.0, metavar="T", help="simulated s per run (default 3)")
+    parser.add_argument("--repeat", type=int, default=3, help="pairs of runs (default 3)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
+    args = parser.parse_args(argv)
+    if args.agents < 2 or not args.stop_time > 0 or args.repeat < 1:
+        raise SystemExit("bench_step: --agents must be >= 2, --stop-time > 0 and --repeat >= 1")
+    runs = []
+    for _ in range(args.repeat):
+        run = measure(args.agents, args.stop_time)
+        runs.append(run)
+        if not args.json:
+            print(f"N = {run['agents']}, {run['steps']} steps: one process {run['one_process_step_us']:.0f} us a "
+                  f"step (mean); two processes {run['two_process_step_mean_us']:.0f} us (mean), medians in us:")
+            print(f"  {'kind':14s}" + "".join(f"{part:>10s}" for part in PARTS))
+            for kind, parts in [("all", run["parts_us"]), *run["by_kind_us"].items()]:
+                print(f"  {kind:14s}" + "".join(f"{parts[part]:10.0f}" for part in PARTS))
+    if args.json:
+        print(json.dumps({"runs": runs}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

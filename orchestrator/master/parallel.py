@@ -165,9 +165,10 @@ class _Bell:
 
     The master rings a worker's ``go`` bell for every step, and with a letter for every command; the
     worker rings its ``done`` bell after every step, with a letter when the step has a message (a
-    failure, FMU logs). A third bell, ``rows``, never has letters: the master rings it once for each
-    step it rang a worker for whose inputs its rows of a split exchange read (D70). The letter is written after the ring and read once rung, so a message larger
-    than the pipe holds flows while it is written.
+    failure, FMU logs). The letter is written after the ring and read once rung, so a message larger
+    than the pipe holds flows while it is written. A third bell, ``rows``, never has letters: the
+    master rings it once for each step it rang a worker for whose inputs its rows of a split exchange
+    read (D70).
     """
 
     def __init__(self, semaphore, letters):

@@ -38,9 +38,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from bench_scale import ring_scenario  # noqa: E402
+from bench_scale import ring_scenario, stepping_time  # noqa: E402
 from orchestrator.master import parallel  # noqa: E402
-from orchestrator.runner import run_scenario  # noqa: E402
 
 START, ANSWERED = -1, -2  # the trace's pseudo-points (parallel.TRACE)
 #: the master's points (parallel.MASTER_POINTS) that bound its parts: after the ring and its rows of the
@@ -99,23 +98,17 @@ def summarize(parts: dict[int, dict[str, float]], every: int, last: int) -> dict
 
 def measure(agents: int, stop_time: float) -> dict:
     """One run in one process and one traced run on 2 processes; the 2-process step's parts."""
-    with tempfile.TemporaryDirectory(prefix="auh_bench_step_") as out:
-        one = run_scenario(ring_scenario(agents, stop_time, 1), Path(out, "one"))
-        scenario = ring_scenario(agents, stop_time, 2)
-        traces = Path(out, "traces")
-        traces.mkdir()
-        parallel.TRACE = str(traces)
+    one_wall, steps, _ = stepping_time(agents, 1, stop_time)
+    with tempfile.TemporaryDirectory(prefix="auh_bench_step_") as traces:
+        parallel.TRACE = traces
         try:
-            two = run_scenario(scenario, Path(out, "two"))
+            stepping_time(agents, 2, stop_time)
         finally:
             parallel.TRACE = None
-        for result in (one, two):
-            if not result.complete:
-                raise SystemExit(f"bench_step: N = {agents} failed: {result.outcome.error}")
         master, worker = (json.loads(Path(traces, f"trace-{me}.json").read_text()) for me in (0, 1))
-    summary = summarize(step_parts(master, worker), scenario.output_every, two.outcome.steps - 1)
-    return {"agents": agents, "steps": two.outcome.steps,
-            "one_process_step_us": 1e6 * one.outcome.wall_time / one.outcome.steps, **summary}
+    every = ring_scenario(agents, stop_time).output_every
+    return {"agents": agents, "steps": steps, "one_process_step_us": 1e6 * one_wall / steps,
+            **summarize(step_parts(master, worker), every, steps - 1)}
 
 
 def main(argv=None) -> int:

@@ -297,11 +297,11 @@ def test_a_step_interrupted_between_the_ring_and_the_rows_bell_leaves_no_worker_
 
         def step(self, k):
             super().step(k)
-            self.k, self.points = k, 0
+            self.k, self.calls = k, 0
 
         def __call__(self):
-            self.points += 1
-            if self.k == 2 and self.points == 1:
+            self.calls += 1
+            if self.k == 2 and self.calls == 1:
                 raise KeyboardInterrupt
 
     form = prepare(ring(4, 2, stop_time=0.05))

@@ -120,29 +120,32 @@ class _Pauses:
     """A process's pauses of :data:`DELAY`: at step ``k`` process ``k % processes`` (0 the master, ``w + 1``
     worker ``w``) pauses at its point ``(k // processes) % points``, so that within ``processes * points``
     steps each process has been late at each of its ``points`` once while the others ran on. :meth:`step`
-    starts a step; each call is the next point. Nothing if ``delay`` is 0 (a comparison a call).
+    starts a step; each call is the next point. Nothing if ``delay`` is 0 and there is no ``folder``
+    (a comparison a call).
 
-    With ``trace`` (a list) it also time-stamps the start of each step and each point (see :data:`TRACE`).
+    With a ``folder`` (:data:`TRACE`) it also time-stamps the start of each step and each point, and
+    :meth:`write` puts them there.
     """
 
-    def __init__(self, delay: float, me: int, processes: int, points: int, trace: list | None = None):
-        self.delay, self.me, self.processes, self.points = delay, me, processes, points
-        self.at = self.point = -1
-        self.trace, self._k, self._n = trace, -1, 0
+    def __init__(self, delay: float, me: int, processes: int, points: int, folder: str | None = None):
+        self.delay, self.me, self.processes, self.points, self.folder = delay, me, processes, points, folder
+        self.trace = [] if folder else None
+        self.active = delay > 0 or self.trace is not None
+        self.k, self.point, self.at = -1, 0, -1  # the step, its next point, the one to pause at (-1: none)
 
     def step(self, k: int) -> None:
-        if self.trace is not None:
-            self._k, self._n = k, 0
-            self.trace.append((k, -1, wallclock.perf_counter()))
-        if self.delay > 0:
-            late, point = k % self.processes, (k // self.processes) % self.points
-            self.at, self.point = (point if late == self.me else -1), 0
+        if self.active:
+            self.k, self.point = k, 0
+            if self.trace is not None:
+                self.trace.append((k, -1, wallclock.perf_counter()))
+            if self.delay > 0:
+                late = k % self.processes
+                self.at = (k // self.processes) % self.points if late == self.me else -1
 
     def __call__(self) -> None:
-        if self.trace is not None:
-            self.trace.append((self._k, self._n, wallclock.perf_counter()))
-            self._n += 1
-        if self.at >= 0:
+        if self.active:
+            if self.trace is not None:
+                self.trace.append((self.k, self.point, wallclock.perf_counter()))
             if self.point == self.at:
                 wallclock.sleep(self.delay)
             self.point += 1
@@ -150,12 +153,16 @@ class _Pauses:
     def answered(self) -> None:
         """The master has every worker's answer to the step (a time stamp when tracing)."""
         if self.trace is not None:
-            self.trace.append((self._k, -2, wallclock.perf_counter()))
+            self.trace.append((self.k, -2, wallclock.perf_counter()))
 
-    def write(self, folder: str | None) -> None:
-        """The time stamps into ``folder/trace-<process>.json`` (nothing without a trace or a folder)."""
-        if self.trace and folder:
-            Path(folder, f"trace-{self.me}.json").write_text(json.dumps(self.trace))
+    def write(self) -> None:
+        """The time stamps into ``folder/trace-<process>.json``; never raises (a measurement's: an
+        unwritable folder loses them only)."""
+        if self.trace:
+            try:
+                Path(self.folder, f"trace-{self.me}.json").write_text(json.dumps(self.trace))
+            except OSError:
+                pass
 
 
 class _Bell:
@@ -696,8 +703,7 @@ def _worker_main(plan: _Plan, conn, go: _Bell, done: _Bell, rows: _Bell) -> None
 def _serve(plan: _Plan, conn, go: _Bell, done: _Bell, rows: _Bell, state: dict, logs: list) -> None:
     partition, clock, parent = state["partition"], _Clock(), multiprocessing.parent_process()
     waits_for_rows = False  # whether the master's rows of a split exchange read this worker's inputs (D70)
-    pause = partition.pause = _Pauses(plan.delay, plan.index + 1, plan.processes, WORKER_POINTS,
-                                      [] if plan.trace else None)
+    pause = partition.pause = _Pauses(plan.delay, plan.index + 1, plan.processes, WORKER_POINTS, plan.trace)
     master_alive = parent.is_alive if parent is not None else (lambda: True)  # (None: served in-process, tests)
 
     def attach(name, entries, size, parts, master_reads):
@@ -743,10 +749,7 @@ def _serve(plan: _Plan, conn, go: _Bell, done: _Bell, rows: _Bell, state: dict, 
             continue
         message = conn.recv_bytes()
         if message == QUIT:
-            try:
-                pause.write(plan.trace)
-            except OSError:
-                pass  # (a measurement's time stamps)
+            pause.write()
             return
         else:
             command, *args = pickle.loads(message)
@@ -860,10 +863,10 @@ class ParallelExecution(ExecutionBase):
         self._prefetch_late: list = []  # (function, its _Prefetched inputs a worker's rows read: after the step)
         self._observed = _Periodic()  # own blocks the observers asked for, read ahead (_step)
         self._placed: list = []  # the functions whose ports are in the shared memory
-        self._own_rows: dict = {}  # split function -> the master's part of it, or None (_split_functions)
+        # split function -> (the master's part of it or None, whether it comes after the ring, D70), _split_functions
+        self._own_rows: dict = {}
         self._late_ports: dict = {}  # split function -> the master's input ports a worker's part reads
         self._after_ring: list = []  # the _SplitCalculations whose master rows come after the workers' ring
-        self._after_ring_names: set = set()  # the split functions computed so (_split_functions, D70)
         self._rows_readers: frozenset = frozenset()  # the workers whose inputs those rows read: they wait for them
         self._rows_owed: set[int] = set()  # of those, the ones rung for the current step and not yet rung rows
         self._flushed_at: int | None = None  # the step the workers last published everything at
@@ -872,8 +875,7 @@ class ParallelExecution(ExecutionBase):
         # this process and the workers each on a core of their own: poll, do not sleep, between steps
         self.spin = SPIN_TIMEOUT if len(self.partition) + 1 <= (os.cpu_count() or 1) else 0.0
         # DELAY and TRACE are read when the execution is made (tests and bench_step set them)
-        self._pause = _Pauses(DELAY, 0, len(self.partition) + 1, MASTER_POINTS, [] if TRACE else None)
-        self._trace = TRACE
+        self._pause = _Pauses(DELAY, 0, len(self.partition) + 1, MASTER_POINTS, TRACE)
 
     # -- life cycle ------------------------------------------------------------
     def open(self) -> None:
@@ -883,7 +885,8 @@ class ParallelExecution(ExecutionBase):
             fmus = {Path(self.structure.simulator(n).fmu) for n in names}
             plan = _Plan(index, names, SystemStructure(self.structure.simulators, self.structure.connections),
                          sorted(fmus), self.algorithm.method, self.algorithm.start, self.algorithm.h,
-                         self.log is not None, self.spin, self._pause.delay, self._pause.processes, self._trace)
+                         self.log is not None, self.spin, self._pause.delay, self._pause.processes,
+                         self._pause.folder)
             mine, theirs = context.Pipe()
             go, done = (_Bell(context.Semaphore(0), context.Semaphore(0)) for _ in range(2))
             rows = _Bell(context.Semaphore(0), None)  # (never rung with a letter)
@@ -906,10 +909,7 @@ class ParallelExecution(ExecutionBase):
     def close(self) -> None:
         """Stop every worker (quit byte, then terminate, then kill), free every instance; never raises."""
         self._ring_rows()  # a worker of an interrupted step finishes it and reads the quit byte
-        try:
-            self._pause.write(self._trace)
-        except OSError:
-            pass  # (a measurement's time stamps: never a reason to keep workers alive)
+        self._pause.write()
         for conn, go in zip(self.conns, self._go):
             go.ring(letter=True)
             try:
@@ -1034,7 +1034,7 @@ class ParallelExecution(ExecutionBase):
             own = [_Prefetched(i) if not isinstance(i.source, SharedBlock) else i for i in rest]
             calculation = f
             if f.name in self._own_rows:
-                calculation = _SplitCalculation(f, self._own_rows[f.name], f.name in self._after_ring_names)
+                calculation = _SplitCalculation(f, *self._own_rows[f.name])
                 if calculation.after_ring:
                     self._after_ring.append(calculation)
             self.functions.append((calculation, own, [o for o in outputs if o not in moved.outputs], gated, moved))
@@ -1316,12 +1316,13 @@ class ParallelExecution(ExecutionBase):
                     places = [(self._offset_of(getattr(f, name)), getattr(f, name).shape) for name in part.matrices]
                     parts.setdefault(w, []).append((part, places, flags[w]))
             own = split.get(MASTER)
-            self._own_rows[f.name] = own.bind(*[getattr(f, name) for name in own.matrices]) if own else None
             # the master's rows after the workers' ring (D70) when its own simulators take them through
             # binary inputs, which read the port at their doStep (a Real input is set with the values)
-            if own is not None and all(c.binary for c in self.structure.function_outputs
-                                       if c.function == f.name and self.owner[c.target] == MASTER):
-                self._after_ring_names.add(f.name)
+            after_ring = own is not None and all(c.binary for c in self.structure.function_outputs
+                                                 if c.function == f.name and self.owner[c.target] == MASTER)
+            self._own_rows[f.name] = (own.bind(*[getattr(f, name) for name in own.matrices]) if own else None,
+                                      after_ring)
+            if after_ring:
                 self._rows_readers |= {w for port in own.reads for w in writers.get(port, ()) if w != MASTER}
         return parts
 
@@ -1331,7 +1332,7 @@ class ParallelExecution(ExecutionBase):
             f.place(np.zeros)
             f.placed_in = None
         self._placed, self._own_rows, self._late_ports = [], {}, {}
-        self._after_ring, self._after_ring_names, self._rows_readers = [], set(), frozenset()
+        self._after_ring, self._rows_readers = [], frozenset()
         self.functions, self._prefetch, self._prefetch_late = [], [], []
 
     def _layout(self) -> None:

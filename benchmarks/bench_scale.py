@@ -44,8 +44,10 @@ RADIUS = 5.0  # m, the paper's slot distance from the leader
 START_FRACTION = 0.2  # of the way from the leader's start to the slot: |e1(0)| = 0.8 RADIUS < beta_0 = 5
 
 
-def ring_scenario(agents: int, stop_time: float, workers: int = 1, algorithm: str | None = None) -> Scenario:
-    """The paper's settings with ``agents`` AUHs on a circle of slots and a ring graph (see the module docstring)."""
+def ring_scenario(agents: int, stop_time: float, workers: int = 1, algorithm: str | None = None,
+                  master_agents: int | None = None) -> Scenario:
+    """The paper's settings with ``agents`` AUHs on a circle of slots and a ring graph (see the module
+    docstring); ``master_agents`` as ``simulation.master_agents`` (None: the formation's own share)."""
     raw = copy.deepcopy(tomllib.loads(PAPER.read_text()))
     start = raw["agents"][0]["eta0"][:2]  # [20, -29]: 1 m from the leader's start [20, -30] towards (0, 5)
     leader_start = [start[0], start[1] - START_FRACTION * RADIUS]
@@ -59,15 +61,18 @@ def ring_scenario(agents: int, stop_time: float, workers: int = 1, algorithm: st
     raw["graph"] = {"kind": "undirected", "edges": [[names[i], names[(i + 1) % agents]] for i in range(agents)]
                     if agents > 2 else [names[:2]] if agents == 2 else []}
     raw["simulation"].update(stop_time=stop_time, workers=workers)
+    if master_agents is not None:
+        raw["simulation"]["master_agents"] = master_agents
     if algorithm is not None:
         raw["simulation"]["algorithm"] = algorithm
     raw["scenario"]["name"] = f"ring_{agents}"
     return parse_scenario(raw, PAPER)
 
 
-def stepping_time(agents: int, workers: int, stop_time: float) -> tuple[float, int, float]:
+def stepping_time(agents: int, workers: int, stop_time: float,
+                  master_agents: int | None = None) -> tuple[float, int, float]:
     """Wall time (s) of one run's stepping loop, its step count, and the wall time of the whole run (s)."""
-    scenario = ring_scenario(agents, stop_time, workers)
+    scenario = ring_scenario(agents, stop_time, workers, master_agents=master_agents)
     with tempfile.TemporaryDirectory(prefix="auh_bench_scale_") as out:
         wall0 = time.perf_counter()
         result = run_scenario(scenario, out)

@@ -1,6 +1,6 @@
 """Where a 2-process step goes: time stamps in the master and the worker, part by part.
 
-    python benchmarks/bench_step.py --agents 16 --stop-time 3 [--repeat 3] [--json]
+    python benchmarks/bench_step.py --agents 16 --stop-time 3 [--repeat 3] [--master-agents M] [--json]
 
 Each repeat runs ``bench_scale``'s ring formation of N AUHs once in one process (its mean step,
 for reference) and once on 2 processes (the master and one worker) with
@@ -14,15 +14,21 @@ arrival of the worker's answer. The parts of step ``k`` (us):
 * ``master``: the master's own part, from its ring to its last read ahead (the observers of
   ``t_k``, its agents and the leader, publishing, its reads for the next step); ``observers`` is
   the observers' share of it;
-* ``wait``: the master waiting for the answer; ``serial``: from the answer to the next ring (the
+* ``wait``: the master waiting for the answer (completing the observers' work meanwhile, such as
+  writing a row of the results, docs/deviations.md D71); ``serial``: from the answer to the next ring (the
   late reads and the exchange's step 1, which both processes wait for);
 * ``wake`` and ``answer``: the two rings' latencies.
 
 Medians over the steps (step 0 and the last left out), for all steps and by kind: the step before
 an output row (both processes read their record buffers), the row (the master's recorder and
-communication monitor) and the others; then the mean step. ``--json`` prints
-``{"runs": [{"agents": N, "one_process_step_us": .., "two_process_step_mean_us": .., "parts_us":
-{part: median}, "by_kind_us": {kind: {part: median}}}, ...]}``.
+communication monitor) and the others; then the mean step. And what an agent's step costs in each
+process over the other steps (``agent_step_us``): the worker's part over its agents, and the master's
+part less its observers (its agents, the leader, publishing and its reads) over its agents. The two
+differ when one vCPU runs slower than the other, which a share (``--master-agents``, by default the
+formation's own, ``simulation.master_agents``) can only follow a whole agent at a time. ``--json`` prints
+``{"runs": [{"agents": N, "master_agents": M, "one_process_step_us": .., "two_process_step_mean_us": ..,
+"parts_us": {part: median}, "by_kind_us": {kind: {part: median}}, "agent_step_us": {"worker": ..,
+"master": ..}}, ...]}``.
 """
 
 from __future__ import annotations
@@ -39,6 +45,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from bench_scale import ring_scenario, stepping_time  # noqa: E402
+from orchestrator.formation.structure import master_share  # noqa: E402
 from orchestrator.master import parallel  # noqa: E402
 
 START, ANSWERED = -1, -2  # the trace's pseudo-points (parallel.TRACE)
@@ -96,19 +103,35 @@ def summarize(parts: dict[int, dict[str, float]], every: int, last: int) -> dict
             "two_process_step_mean_us": 1e6 * statistics.mean(p["step"] for p in steps.values())}
 
 
-def measure(agents: int, stop_time: float) -> dict:
-    """One run in one process and one traced run on 2 processes; the 2-process step's parts."""
+def agent_step_costs(parts: dict[int, dict[str, float]], every: int, last: int, agents: int,
+                     master_agents: int) -> dict[str, float]:
+    """What an agent's step costs (us) in each process, over the steps 1 .. ``last - 1`` of
+    :func:`kind_of` ``other``: the median worker part over the worker's ``agents - master_agents``
+    agents, and the median of the master's part less its observers over its ``master_agents``."""
+    steps = [p for k, p in parts.items() if 0 < k < last and kind_of(k, every) == "other"]
+    if not steps:
+        raise SystemExit("bench_step: the traces cover no step without an output row (is the run too short?)")
+    return {"worker": 1e6 * statistics.median(p["worker"] for p in steps) / (agents - master_agents),
+            "master": 1e6 * statistics.median(p["master"] - p["observers"] for p in steps) / master_agents}
+
+
+def measure(agents: int, stop_time: float, master_agents: int | None = None) -> dict:
+    """One run in one process and one traced run on 2 processes (the master stepping ``master_agents``
+    agents, None: the formation's share); the 2-process step's parts."""
     one_wall, steps, _ = stepping_time(agents, 1, stop_time)
     with tempfile.TemporaryDirectory(prefix="auh_bench_step_") as traces:
         parallel.TRACE = traces
         try:
-            stepping_time(agents, 2, stop_time)
+            stepping_time(agents, 2, stop_time, master_agents)
         finally:
             parallel.TRACE = None
         master, worker = (json.loads(Path(traces, f"trace-{me}.json").read_text()) for me in (0, 1))
     every = ring_scenario(agents, stop_time).output_every
-    return {"agents": agents, "steps": steps, "one_process_step_us": 1e6 * one_wall / steps,
-            **summarize(step_parts(master, worker), every, steps - 1)}
+    share = master_share(agents, 2) if master_agents is None else master_agents
+    parts = step_parts(master, worker)
+    return {"agents": agents, "master_agents": share, "steps": steps, "one_process_step_us": 1e6 * one_wall / steps,
+            **summarize(parts, every, steps - 1),
+            "agent_step_us": agent_step_costs(parts, every, steps - 1, agents, share)}
 
 
 def main(argv=None) -> int:
@@ -116,13 +139,19 @@ def main(argv=None) -> int:
     parser.add_argument("--agents", type=int, default=16, help="formation size N (default 16)")
     parser.add_argument("--stop-time", type=float, default=3.0, metavar="T", help="simulated s per run (default 3)")
     parser.add_argument("--repeat", type=int, default=3, help="pairs of runs (default 3)")
+    parser.add_argument("--master-agents", type=int, default=None, metavar="M",
+                        help="agents the master steps itself (default: the formation's share, "
+                             "simulation.master_agents)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
     args = parser.parse_args(argv)
     if args.agents < 2 or not args.stop_time > 0 or args.repeat < 1:
         raise SystemExit("bench_step: --agents must be >= 2, --stop-time > 0 and --repeat >= 1")
+    if args.master_agents is not None and not 1 <= args.master_agents <= args.agents - 1:
+        raise SystemExit(f"bench_step: --master-agents must be from 1 to {args.agents - 1} (the agents less one for "
+                         f"the worker), got {args.master_agents}")
     runs = []
     for _ in range(args.repeat):
-        run = measure(args.agents, args.stop_time)
+        run = measure(args.agents, args.stop_time, args.master_agents)
         runs.append(run)
         if not args.json:
             print(f"N = {run['agents']}, {run['steps']} steps: one process {run['one_process_step_us']:.0f} us a "
@@ -130,6 +159,9 @@ def main(argv=None) -> int:
             print(f"  {'kind':14s}" + "".join(f"{part:>10s}" for part in PARTS))
             for kind, parts in [("all", run["parts_us"]), *run["by_kind_us"].items()]:
                 print(f"  {kind:14s}" + "".join(f"{parts[part]:10.0f}" for part in PARTS))
+            cost, m = run["agent_step_us"], run["master_agents"]
+            print(f"  an agent's step (other steps): {cost['worker']:.0f} us in the worker ({run['agents'] - m} "
+                  f"agents), {cost['master']:.0f} us in the master ({m} agents, the leader and its reads included)")
     if args.json:
         print(json.dumps({"runs": runs}))
     return 0

@@ -20,7 +20,7 @@ from orchestrator.formation.network import NetworkExchange
 from orchestrator.master import functions
 from orchestrator.master.functions import AdjacencySum, LinearTransformation, NeighbourSums, Sum, VectorSum
 from orchestrator.master.osp import MD_NS, NS, OspError, read_osp
-from orchestrator.master.recorder import format_reals, read_table
+from orchestrator.master.recorder import Recorder, format_reals, read_table
 from orchestrator.outputs.export import export_scenario
 from orchestrator.runner import run_scenario, run_system
 from orchestrator.tooling.build import FMU_SOURCES, FMUS, source_model_description
@@ -52,6 +52,56 @@ def test_non_finite_recorded_values_are_written_as_python_and_numpy_read_them():
 
 
 # -- functions against hand computations --------------------------------------------------
+class _Real:
+    type = "Real"
+
+
+class _Execution:
+    """What a Recorder asks of an execution: one simulator ``s`` with the Reals ``a`` and ``b``, whose
+    block reads ``now`` (a list the test changes between the steps)."""
+
+    def __init__(self, now):
+        self.now = now
+
+    def variables(self, simulator):
+        return {"a": _Real(), "b": _Real()}
+
+    def block(self, simulator, names, every, *binary):
+        now = self.now
+        return type("Block", (), {"get": lambda self, t: np.array(now)})()
+
+
+def test_a_recorder_reads_a_row_at_its_step_and_writes_it_when_completed(tmp_path):
+    """``observe`` reads the row of a step on the grid; ``complete`` writes it (D71: an execution may
+    call it later), before the next row is read and at ``close``; rows off the grid are only seen.
+    The values written are the ones of the row's step, not of the moment it is written."""
+    now = [1.0, 2.0]
+    path = tmp_path / "results.csv"
+    recorder = Recorder(path, _Execution(now), [("s", ["a", "b"])], every=2)
+    partial = recorder.partial
+
+    def rows():
+        return partial.read_text().splitlines()[1:]
+
+    recorder.observe(0, 0.0)
+    now[:] = [3.0, 4.0]  # the next step's values: not the row's
+    assert rows() == []
+    assert recorder.complete() and not recorder.complete()
+    assert rows() == ["0.0,1.0,2.0"]
+    recorder.observe(1, 0.5)  # off the grid
+    assert not recorder.complete()
+    recorder.observe(2, 1.0)
+    now[:] = [5.0, 6.0]
+    recorder.observe(3, 1.5)
+    recorder.observe(4, 2.0)  # the row of t = 1 s first
+    assert rows() == ["0.0,1.0,2.0", "1.0,3.0,4.0"]
+    now[:] = [7.0, 8.0]
+    recorder.observe(5, 2.5)
+    assert recorder.close() == path  # the pending row of t = 2 s, then the last step's, off the grid
+    assert path.read_text().splitlines() == ["time,s.a,s.b", "0.0,1.0,2.0", "1.0,3.0,4.0", "2.0,5.0,6.0",
+                                             "2.5,7.0,8.0"]
+
+
 def test_linear_transformation():
     f = LinearTransformation("f", factor=-2.5, offset=0.75)
     f.port("in")[0] = 4.0

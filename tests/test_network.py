@@ -13,7 +13,8 @@ from numpy.testing import assert_allclose
 from conftest import ROOT
 from orchestrator.cli import main
 from orchestrator.formation.direct import run_direct
-from orchestrator.formation.network import Channel, GilbertElliott, NetworkExchange, consensus_error, require_ideal
+from orchestrator.formation.network import (Channel, CommunicationMonitor, GilbertElliott, NetworkExchange,
+                                           consensus_error, require_ideal)
 from orchestrator.campaigns.campaign import metrics
 from orchestrator.master.recorder import read_table
 from orchestrator.outputs.communication import Point, breaking_point, point
@@ -297,6 +298,30 @@ def test_consensus_error_takes_matrices_per_agent():
     W = np.zeros((2, 6, 200))
     W[0, 1, 3], W[1, 1, 3] = 2.0, 4.0
     assert consensus_error(W) == pytest.approx(1.0 / 3.0, rel=1e-14)
+
+
+def test_the_communication_monitor_reduces_a_sample_when_completed_from_the_weights_of_its_step():
+    """A sample reads the weights at its step; ``complete`` (D71: an execution may call it later)
+    records their consensus error, as do the next sample and reading ``rows`` or ``max_after_tf``.
+    Two AUHs, a broadcast counter each, exchange every step, a sample every 2 steps, t_f = 0.5 s."""
+    W = [np.array([1.0, 1.0]), np.array([1.0, 3.0])]
+    counts = [0, 0]
+    blocks = [type("Block", (), {"get": lambda self, t, i=i: W[i].copy()})() for i in range(2)]
+    readers = [lambda t, i=i: counts[i] for i in range(2)]
+    monitor = CommunicationMonitor(["a", "b"], blocks, readers, 1, 2, 10, 0.5)
+    first = consensus_error(np.array(W))
+    monitor.observe(0, 0.0)
+    W[1][:] = [1.0, 1.0]  # the next step's weights: not the sample's
+    assert monitor.pending is not None and monitor.complete() and not monitor.complete()
+    counts[1] = 1
+    monitor.observe(1, 0.5)
+    monitor.observe(2, 1.0)  # consensus: error 0 after t_f
+    assert monitor.rows == [(0.0, first, [1, 1]), (1.0, 0.0, [1, 2])] and monitor.pending is None
+    W[0][:] = [2.0, 2.0]
+    monitor.observe(3, 1.5)
+    monitor.observe(4, 2.0)
+    assert monitor.max_after_tf == pytest.approx(consensus_error(np.array([[2.0, 2.0], [1.0, 1.0]])), rel=1e-15)
+    assert len(monitor.rows) == 3 and monitor.pending is None
 
 
 # -- validation -------------------------------------------------------------------------------

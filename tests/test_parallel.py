@@ -355,10 +355,61 @@ def test_the_trace_of_a_parallel_run_follows_the_hand_shake(tmp_path, monkeypatc
     assert_no_workers_left()
 
 
+class _Completing:
+    """An observer whose observations leave work for ``complete()``, which, as the Recorder, it does itself
+    before the next one if nobody called it: when and by whom each was completed (perf_counter)."""
+
+    def __init__(self):
+        self.seen, self.completed, self.open = [], {}, None
+
+    def observe(self, k, t):
+        self._complete("itself")
+        self.seen.append(k)
+        self.open = k
+
+    def complete(self):
+        return self._complete("execution")
+
+    def _complete(self, by):
+        if self.open is None:
+            return False
+        self.completed[self.open], self.open = (by, parallel.wallclock.perf_counter()), None
+        return True
+
+
+def test_the_master_completes_the_observations_while_the_worker_steps(tmp_path, monkeypatch):
+    """D71: the parallel master calls the observers' complete() for the observation of t_k in step k,
+    once its own part of the step is done and while it waits for the worker: in the steps where the
+    worker is the late process (parallel.DELAY, 10 ms at one of its points) after the master's last
+    point and before the worker's answer is in (parallel.TRACE). One process completes each right after
+    it. Checked by hand: completing right after the observation, as one process does, fails here."""
+    traces = tmp_path / "traces"
+    traces.mkdir()
+    observers = []
+    for workers in (1, 2):
+        monkeypatch.setattr(parallel, "DELAY", 1e-2 if workers > 1 else 0.0)
+        monkeypatch.setattr(parallel, "TRACE", str(traces) if workers > 1 else None)
+        form = prepare(ring(5, workers, stop_time=0.13))
+        with execution_of(form) as execution:
+            execution.initialize()
+            observer = _Completing()
+            execution.add_observer(observer)
+            outcome = execution.run(13)
+        assert outcome.completed and observer.seen == list(range(14)) and sorted(observer.completed) == observer.seen
+        observers.append(observer)
+    assert {by for by, _ in observers[0].completed.values()} == {"execution"}  # right after each observation
+    points = {(k, point): t for k, point, t in json.loads((traces / "trace-0.json").read_text())}
+    for k in range(1, 13, 2):  # the worker's turn to be late: process k % 2 (parallel._Pauses)
+        by, when = observers[1].completed[k]
+        assert by == "execution" and points[k, parallel.MASTER_POINTS - 1] < when < points[k, -2], (k, by)
+    assert observers[1].completed[13][0] == "execution"  # the last one at the end of the run
+    assert_no_workers_left()
+
+
 def test_bench_step_parts_from_known_time_stamps():
     """bench_step's parts, kinds and medians of hand-made traces (a step of 1.2 s, the worker waking at
     0.05 s and answering at 0.9 s, the master's last read ahead at 0.8 s and the answer in at 1.0 s)."""
-    from bench_step import kind_of, step_parts, summarize
+    from bench_step import agent_step_costs, kind_of, step_parts, summarize
 
     def master(k):
         start = 1.2 * k
@@ -384,6 +435,10 @@ def test_bench_step_parts_from_known_time_stamps():
     assert_allclose(summary["two_process_step_mean_us"], 1.2e6, rtol=1e-12)
     with pytest.raises(SystemExit, match="cover no whole step"):
         summarize(parts, 10, 1)
+    # an agent's step: the worker's 0.85 s over its 9 agents, the master's 0.8 s less 0.1 s of observers over 7
+    assert_allclose(list(agent_step_costs(parts, 10, 3, 16, 7).values()), [0.85e6 / 9, 0.7e6 / 7], rtol=1e-12)
+    with pytest.raises(SystemExit, match="no step without an output row"):
+        agent_step_costs(parts, 1, 3, 16, 7)  # a row every step
 
 
 def _shared_function_layout(data, clock, failed):

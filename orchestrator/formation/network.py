@@ -484,7 +484,9 @@ class CommunicationMonitor:
     does before its exchange, and counts the instants at which it moved: the broadcasts the
     master transferred. At the output interval it reads the published weights (``W_hat``
     outputs: ``W_b`` with triggering, ``W_bar`` in experience mode) and records
-    :func:`consensus_error` of them with the counters.
+    :func:`consensus_error` of them with the counters; the error is computed by :meth:`complete`,
+    which an execution may call later (``Execution.add_observer``) and :attr:`rows` and
+    :attr:`max_after_tf` call first.
 
     Parameters
     ----------
@@ -506,9 +508,10 @@ class CommunicationMonitor:
         self.exchange_every, self.output_every, self.steps, self.t_f = exchange_every, output_every, steps, t_f
         self.seen = [None] * len(self.names)
         self.broadcasts = np.zeros(len(self.names), dtype=np.int64)
-        self.rows = []  # (t, consensus error, broadcasts per AUH)
-        self.max_after_tf = None
+        self._rows = []  # (t, consensus error, broadcasts per AUH)
+        self._max_after_tf = None
         self.last_W = None
+        self.pending = None  # a sample read and not reduced yet: (t, W, broadcasts per AUH)
 
     def observe(self, k: int, t: float) -> None:
         if k % self.exchange_every == 0 and k < self.steps:
@@ -521,12 +524,35 @@ class CommunicationMonitor:
             self.sample(t)
 
     def sample(self, t: float) -> None:
-        """Record the consensus error of the published weights and the broadcast counts at ``t``."""
+        """Read the published weights and the broadcast counts at ``t`` (after completing the sample
+        before); :meth:`complete` records their consensus error."""
+        self.complete()
         self.last_W = np.array([block.get(t) for block in self.weights])
-        error = consensus_error(self.last_W)
-        self.rows.append((t, error, self.broadcasts.tolist()))
-        if t > self.t_f and (self.max_after_tf is None or error > self.max_after_tf):
-            self.max_after_tf = error
+        self.pending = (t, self.last_W, self.broadcasts.tolist())
+
+    def complete(self) -> bool:
+        """Record the consensus error of the sample read last, if it is not recorded yet; True if it was not."""
+        if self.pending is None:
+            return False
+        t, W, counts = self.pending
+        self.pending = None
+        error = consensus_error(W)
+        self._rows.append((t, error, counts))
+        if t > self.t_f and (self._max_after_tf is None or error > self._max_after_tf):
+            self._max_after_tf = error
+        return True
+
+    @property
+    def rows(self) -> list[tuple]:
+        """``(t, consensus error, broadcasts per AUH)`` per sample."""
+        self.complete()
+        return self._rows
+
+    @property
+    def max_after_tf(self) -> float | None:
+        """The largest consensus error of the samples after ``t_f`` (None before any)."""
+        self.complete()
+        return self._max_after_tf
 
     def write(self, path) -> None:
         """``communication.csv``: time (s), consensus_error (1), broadcasts per AUH (so far)."""

@@ -186,7 +186,13 @@ class ExecutionBase:
         return self.algorithm.start
 
     def add_observer(self, observer) -> None:
-        """``observer.observe(k, t)`` is called after every completed step (and at k = 0)."""
+        """``observer.observe(k, t)`` is called after every completed step (and at k = 0).
+
+        An observer may also have ``complete() -> bool``: the work on what its observations read
+        (formatting, writing, reductions), which can wait, since what it needs is no longer in the
+        FMUs. One process calls it right after the observation; a parallel master while it waits
+        for its workers anyway (docs/deviations.md D71). It answers whether there was work; the
+        observer's own results complete it first when they are read, so none is ever lost."""
         self.observers.append(observer)
 
     def run(self, steps: int, progress=None, stop: Callable[[], bool] | None = None) -> Outcome:
@@ -240,6 +246,21 @@ class ExecutionBase:
         self._raise_read_failure()
         for obs in self.observers:
             obs.observe(k, t)
+        if not self.completes_later:
+            self._complete_observations()
+
+    #: whether the observers' ``complete()`` waits for a moment the execution would wait anyway (D71)
+    completes_later = False
+
+    def _complete_observations(self, answered: Callable[[], bool] | None = None) -> None:
+        """Each observer's ``complete()`` (see :meth:`add_observer`), in order; with ``answered``, only
+        as long as it answers False (the parallel master: until its workers finished their step)."""
+        for obs in self.observers:
+            if answered is not None and answered():
+                return
+            complete = getattr(obs, "complete", None)
+            if complete is not None:
+                complete()
 
     #: a read of the observers' blocks ahead of their observation that failed: the observation fails with it
     _read_failure: SimulationError | None = None

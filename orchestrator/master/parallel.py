@@ -186,6 +186,10 @@ class _Bell:
             self.letters.release()
         self.semaphore.release()
 
+    def rung(self) -> bool:
+        """Whether it rang, without waiting (the ring is taken)."""
+        return self.semaphore.acquire(False)
+
     def letter(self) -> bool:
         """After a ring was waited for: whether it came with a letter (then read it from the pipe)."""
         return self.letters.acquire(False)
@@ -1153,6 +1157,7 @@ class ParallelExecution(ExecutionBase):
     def _settle_last(self) -> None:
         self._publish_everything()  # first: a block published every N steps is read at a last step off its grid
         self._settle()
+        self._complete_observations()  # (inside the stepping loop's time, where one process does it)
 
     def _end_run(self, consistent: bool) -> None:
         if consistent and self.failure is None:
@@ -1172,8 +1177,12 @@ class ParallelExecution(ExecutionBase):
             self._everyone(("flush",), "publishing the last step")
             self._flushed_at = self.clock.k
 
+    completes_later = True  # the observers' complete() in the wait for the workers (_finish_step, D71)
+
     def _finish_step(self, k: int) -> None:
-        """Wait for every worker's answer to step ``k``; raise the first failure in the global order."""
+        """Wait for every worker's answer to step ``k``, completing the observations meanwhile as long
+        as one still steps (D71); raise the first failure in the global order."""
+        self._complete_observations(self._answered)
         failures = []
         for w, message in self._step_answers(set(self.pending), f"step {k} (t = {self.algorithm.time(k):.6g} s)"):
             if message[0] == "error":
@@ -1416,6 +1425,16 @@ class ParallelExecution(ExecutionBase):
         """Ring the ``rows`` bell of every worker still owed one for the step it was rung for (D70)."""
         while self._rows_owed:
             self._rows[self._rows_owed.pop()].ring()
+
+    def _answered(self) -> bool:
+        """Whether every worker owed an answer to this step rang its ``done`` bell; a ring taken here is
+        kept in :attr:`_rung`, where :meth:`_step_answers` finds it."""
+        for w in self.pending:
+            if w not in self._rung:
+                if not self._done[w].rung():
+                    return False
+                self._rung[w] = self._done[w].letter()
+        return True
 
     def _drain(self) -> None:
         """Read answers still owed (a step interrupted by Ctrl-C) before a new command."""

@@ -2,7 +2,9 @@
 
 ``results.csv`` has a ``time`` column and then ``instance.variable`` columns, one row
 per output interval. Rows are appended to ``results.csv.partial`` and flushed, so a run
-that stops keeps what it computed; :meth:`Recorder.close` adds the last completed step
+that stops keeps what it computed (a row is read at its step and written by
+:meth:`Recorder.complete`: at once in one process, while the workers step in a parallel run,
+and always before the next row and at :meth:`Recorder.close`); :meth:`Recorder.close` adds the last completed step
 (if it is not on the output grid and the instances agree on the time) and renames the file
 into place atomically.
 
@@ -97,22 +99,33 @@ class Recorder:
         self.last_recorded = -1
         self.last_time = None
         self.last_seen = None
+        self.pending = None  # a row read and not written yet: (its Reals, its Integers' text)
 
     def observe(self, k: int, t: float) -> None:
         self.last_seen = (k, t)
         if k % self.every == 0:
-            self._write(k, t)
+            self._read(k, t)
 
-    def _write(self, k: int, t: float) -> None:
+    def complete(self) -> bool:
+        """Format and write the row read last, if it is not written yet (``observe`` reads a row, this
+        writes it: an execution may do it later, see ``Execution.add_observer``). True if it wrote one."""
+        if self.pending is None:
+            return False
+        row, integers = self.pending
+        self.pending = None
+        self.file.write(format_reals(row) + integers + b"\n")
+        self.file.flush()
+        return True
+
+    def _read(self, k: int, t: float) -> None:
+        """Read the row of step ``k`` at ``t`` (s), after writing the one before it."""
+        self.complete()
         row = self.row
         row[0] = t
         for block, part in self.real_blocks:
             row[part] = block.get(t)
-        line = format_reals(row)
-        if self.integers:
-            line += ("," + ",".join([str(read(t)) for read in self.integers])).encode()
-        self.file.write(line + b"\n")
-        self.file.flush()
+        integers = ("," + ",".join([str(read(t)) for read in self.integers])).encode() if self.integers else b""
+        self.pending = (row.copy(), integers)
         self.last_recorded = k
         self.last_time = t  # the table's last row, for the summary (time_recorded)
 
@@ -124,11 +137,13 @@ class Recorder:
         is not on the output grid; a stop inside a step leaves instances at two different
         times, so the table then ends at its last grid row.
         """
+        self.complete()
         if self.last_seen is not None and self.last_seen[0] != self.last_recorded and consistent:
             try:
-                self._write(*self.last_seen)
+                self._read(*self.last_seen)
             except Exception:  # an FMU that failed may not answer any more
                 pass
+            self.complete()
         self.file.close()
         os.replace(self.partial, self.path)
         return self.path

@@ -344,6 +344,11 @@ class FormationController:
     F_hat = property(lambda self: np.array(self._F_hat), doc="NN estimate W' S(x)")
     violated = property(lambda self: np.array(self._violated, dtype=bool), doc="|e1| >= beta, per DOF")
 
+    def diagnostics(self) -> list[float]:
+        """``e1, z1, z2, beta``, the current ``x2_hat``, then ``d_hat, F_hat``, of the last evaluation,
+        one after the other (42 floats): what the FMU's diagnostic outputs hold."""
+        return [*self._e1, *self._z1, *self._z2, *self._beta, *self._x2, *self._d_hat, *self._F_hat]
+
     @property
     def weights(self) -> np.ndarray:
         """The weights in use: ``W_hat`` while adapting, ``W_bar`` with experience."""

@@ -134,10 +134,16 @@ class PlantModel:
         tau_ext)``, the acceleration of the external loads (m/s^2, rad/s^2): the plant FMU's
         diagnostic outputs, from one compiled function (:func:`diagnostics_source`).
         """
+        values = self.diagnostic_values(t, eta, nu, tau_ext)
+        return np.array(values[:6]), np.array(values[6:12]), np.array(values[12:18]), np.array(values[18:])
+
+    def diagnostic_values(self, t: float, eta, nu, tau_ext) -> list[float]:
+        """:meth:`diagnostics` as 24 floats, ``eta_dot, F, tau_d, a_d`` one after the other (the plant
+        FMU writes them into its ports at once)."""
         tau_d = self._disturbance(t)
         extra = [d + e for d, e in zip(tau_d, np.asarray(tau_ext, float).tolist())]
         out = self._kernel(compile_diagnostics)(np.asarray(eta, float).tolist(), np.asarray(nu, float).tolist(), extra)
-        return np.array(out[:6]), np.array(out[6:12]), np.array(tau_d), np.array(out[12:])
+        return [*out[:12], *tau_d, *out[12:]]
 
     def step(self, t: float, x: np.ndarray, tau, h: float, substeps: int = 1) -> np.ndarray:
         """Advance ``x`` from ``t`` to ``t + h`` by ``substeps`` classical RK4 steps, ``tau`` held

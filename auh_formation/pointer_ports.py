@@ -143,11 +143,23 @@ class GatheredOutput(PointerOutput):
     The buffer is gathered whenever ``<name>.base.lo`` is read, after ``refresh``
     (the ports' own refresh, for outputs computed on demand): the ports stay the one place the
     slave writes, and a master pays for the copy only when it reads the address. (So it is never
-    fixed: a fixed output is read without asking.)
+    fixed: a fixed output is read without asking.) When the ports already are consecutive slices of
+    one array (``PortMap.vector(..., out=...)``), ``buffer`` is that array and there is nothing to
+    copy: a read only refreshes.
     """
 
-    def __init__(self, slave, name: str, arrays, description: str, refresh=None):
+    def __init__(self, slave, name: str, arrays, description: str, refresh=None, buffer: np.ndarray | None = None):
         parts = [a.ravel() for a in arrays]  # views (ravel of a contiguous port): the ports themselves
+        if buffer is not None:
+            at = buffer.ctypes.data
+            for part in parts:
+                if part.ctypes.data != at or part.base is None:
+                    raise ValueError(f"{name}: the ports must be the buffer's consecutive slices, in order")
+                at += part.nbytes
+            if at != buffer.ctypes.data + buffer.nbytes:
+                raise ValueError(f"{name}: the ports hold {sum(a.size for a in parts)} values, the buffer {buffer.size}")
+            super().__init__(slave, name, buffer, description, refresh=refresh)
+            return
         buffer = np.zeros(sum(a.size for a in parts))
 
         def gather():

@@ -13,7 +13,8 @@ import pytest
 from fmpy import read_model_description
 from numpy.testing import assert_array_equal
 
-from auh_formation.pointer_ports import SUFFIXES, float64_view, is_fixed, join_address, split_address
+from auh_formation.pointer_ports import (SUFFIXES, GatheredOutput, float64_view, is_fixed, join_address,
+                                         split_address)
 from orchestrator.master.slave import BinaryBlock, SimulationError, Slave, unpack
 
 Q, H = 200, 0.01
@@ -39,6 +40,31 @@ def test_address_split_into_two_signed_32_bit_integers(address, lo, hi):
     assert all(-(1 << 31) <= v < (1 << 31) for v in split_address(address))
     assert join_address(lo, hi) == address
     assert join_address(lo & 0xFFFF_FFFF, hi & 0xFFFF_FFFF) == address  # unsigned halves read back the same
+
+
+class _Registry:
+    """What a pointer output asks of a slave: its variables, by name."""
+
+    def __init__(self):
+        self.vars = {}
+
+    def register_variable(self, var, nested=False):
+        self.vars[var.name] = var
+
+
+def test_a_gathered_output_over_its_ports_own_buffer_copies_nothing_and_checks_the_slices():
+    """``GatheredOutput(..., buffer=...)``: the ports are the buffer's consecutive slices, in order, so
+    the pointer is the buffer's address and a read only refreshes; anything else is refused."""
+    buffer = np.arange(12.0)
+    slave, refreshed = _Registry(), []
+    GatheredOutput(slave, "record", [buffer[:6], buffer[6:]], "two ports", lambda: refreshed.append(1), buffer=buffer)
+    lo, hi, size = (slave.vars[f"record.{suffix}"].getter() for suffix in SUFFIXES)
+    assert join_address(lo, hi) == buffer.ctypes.data and size == 96 and refreshed == [1]
+    for arrays, message in (([buffer[6:], buffer[:6]], "consecutive slices, in order"),
+                            ([buffer[:6], np.zeros(6)], "consecutive slices, in order"),
+                            ([buffer[:6], buffer[6:10]], "the ports hold 10 values, the buffer 12")):
+        with pytest.raises(ValueError, match=message):
+            GatheredOutput(_Registry(), "record", arrays, "ports", buffer=buffer)
 
 
 def test_float64_view_is_the_memory_itself():
@@ -416,12 +442,17 @@ RECORD = {
 }
 
 
+STEPPED = {"plant": 12, "controller": 6}  # the values at the head of the record a doStep writes
+
+
 @pytest.mark.fmu
 @pytest.mark.parametrize("fmu", ["plant", "controller"])
 def test_the_record_buffer_is_filled_when_its_address_is_read_and_equals_the_real_outputs(fmus, fmu):
     """``record.*``: every recorded Real output in one buffer, bit for bit those of fmi2GetReal; a block
     read less often than every step reads the pointer itself (one fmi2GetInteger when read, none
-    otherwise), and the FMU fills the buffer then, not at doStep."""
+    otherwise), and the FMU computes the diagnostic outputs then, not at doStep (the buffer is the
+    ports themselves: the ones a doStep writes, the plant's eta and nu and the controller's tau, lead
+    it and follow each doStep, which a pointer valid until the next doStep allows)."""
     slave = {"controller": controller, "plant": plant}[fmu](fmus, f"record_{fmu}")
     try:
         library = slave.fmu.dll = _CountingLibrary(slave.fmu.dll)
@@ -438,8 +469,8 @@ def test_the_record_buffer_is_filled_when_its_address_is_read_and_equals_the_rea
             if k % 4:
                 continue
             calls = library.get_integer_calls
-            if earlier is not None:  # the FMU's buffer still holds the row read last, until read again
-                assert_array_equal(record.values, earlier)
+            if earlier is not None:  # the diagnostics still hold the row read last, until read again
+                assert_array_equal(record.values[STEPPED[fmu]:], earlier[STEPPED[fmu]:])
             earlier = record.get(t).copy()
             assert library.get_integer_calls == calls + 1
             assert_array_equal(earlier, real.get(t))

@@ -59,22 +59,24 @@ class AuhPlant(PortSlave):
         ports.vector("nu0", np.zeros(6), PARAMETER, VELOCITY_UNITS, "initial body velocity", BODY_DOF_NAMES)
         self.tau = ports.vector("tau", np.zeros(6), INPUT, LOAD_UNITS, "control force and moment, body frame", BODY_DOF_NAMES)
         self.tau_ext = ports.vector("tau_ext", np.zeros(6), INPUT, LOAD_UNITS, "extra external load, body frame", BODY_DOF_NAMES)
+        # every Real output, one after the other: the buffer a results table reads ("record")
+        self._record = record = np.zeros(36)
         self.eta = ports.vector("eta", np.zeros(6), OUTPUT, POSE_UNITS, "pose, earth frame", DOF_NAMES,
-                                refresh=self._refresh_state)
+                                refresh=self._refresh_state, out=record[:6])
         self.nu = ports.vector("nu", np.zeros(6), OUTPUT, VELOCITY_UNITS, "velocity, body frame", BODY_DOF_NAMES,
-                               refresh=self._refresh_state)
+                               refresh=self._refresh_state, out=record[6:12])
         self.eta_dot = ports.vector("eta_dot", np.zeros(6), OUTPUT, VELOCITY_UNITS, "pose rate J(eta) nu", DOF_NAMES,
-                                    refresh=self._refresh)
+                                    refresh=self._refresh, out=record[12:18])
         self.F = ports.vector(
             "F", np.zeros(6), OUTPUT, ACCELERATION_UNITS,
             "true lumped uncertainty F of x2_dot = J1 tau + J1 tau_d + F (paper eq. 3)", DOF_NAMES,
-            refresh=self._refresh,
+            refresh=self._refresh, out=record[18:24],
         )
         self.tau_d = ports.vector("tau_d", np.zeros(6), OUTPUT, LOAD_UNITS, "applied disturbance, body frame", BODY_DOF_NAMES,
-                                  refresh=self._refresh)
+                                  refresh=self._refresh, out=record[24:30])
         self.a_d = ports.vector("a_d", np.zeros(6), OUTPUT, ACCELERATION_UNITS,
                                 "disturbance as an earth-frame acceleration J M^-1 (tau_d + tau_ext): what a DO estimates",
-                                DOF_NAMES, refresh=self._refresh)
+                                DOF_NAMES, refresh=self._refresh, out=record[30:])
         # OSMP-style pointer input (auh_formation.pointer_ports): a master in this process hands over
         # its buffer of tau once, copied into the tau ports at each doStep (no fmi2SetReal per step)
         self.tau_pointer = PointerInput(self, "tau", 6, "tau from the master's float64 buffer (order of the tau[i] ports)",
@@ -84,7 +86,8 @@ class AuhPlant(PortSlave):
                       refresh=self._refresh_state, fixed=True)
         # every Real output, as a results table records them, read with one fmi2GetInteger a row (issue 12)
         GatheredOutput(self, "record", [self.eta, self.nu, self.eta_dot, self.F, self.tau_d, self.a_d],
-                       "eta, nu, eta_dot, F, tau_d, a_d as one float64 buffer (in this order)", self._refresh)
+                       "eta, nu, eta_dot, F, tau_d, a_d as one float64 buffer (in this order)", self._refresh,
+                       buffer=record)
         self.model = None
         self.x = np.zeros(12)
         self._stale = True
@@ -148,6 +151,5 @@ class AuhPlant(PortSlave):
             self.eta[:], self.nu[:] = x[:6], x[6:]
         elif not self._stale:
             return
-        self.eta_dot[:], self.F[:], self.tau_d[:], self.a_d[:] = model.diagnostics(self.time, self.eta, self.nu,
-                                                                                  self.tau_ext)
+        self._record[12:] = model.diagnostic_values(self.time, self.eta, self.nu, self.tau_ext)  # eta_dot .. a_d
         self._stale = self.model is None

@@ -64,6 +64,18 @@ MASS_UNITS = tuple(
 )
 
 
+#: The diagnostic outputs (6 each, computed when read), in the order of ControllerCore.diagnostics
+DIAGNOSTICS = (
+    ("e1", POSE_UNITS, "tracking error eta - eta_r"),
+    ("z1", None, "transformed error atanh(e1 / beta)"),
+    ("z2", VELOCITY_UNITS, "virtual-control error x2_hat - alpha"),
+    ("beta", POSE_UNITS, "funnel width"),
+    ("x2_hat", VELOCITY_UNITS, "estimated velocity eta_dot"),
+    ("d_hat", ACCELERATION_UNITS, "disturbance estimate"),
+    ("F_hat", ACCELERATION_UNITS, "NN estimate W' S(x) of the lumped uncertainty F"),
+)
+
+
 class FormationController(PortSlave):
     """One AUH's controller: FTPF, NN-SO, DO, cooperative RBF learning, experience."""
 
@@ -100,21 +112,17 @@ class FormationController(PortSlave):
         ports.scalar("degree", 0.0, INPUT, "1", "sum_k a_ik: number (weight) of this AUH's neighbours")
         self.W_sum = ports.vector("W_sum", np.zeros((6, nodes)), INPUT, None,
                                   "neighbour sum sum_k a_ik W_hat_k (sub-network j, node k)").reshape(6, nodes)
-        self.tau = ports.vector("tau", np.zeros(6), OUTPUT, LOAD_UNITS, "control force and moment, body frame (held over the step)", DOF_NAMES)
+        # tau, then the diagnostics, one after the other: the buffer a results table reads ("record")
+        self._record = np.zeros(6 * (1 + len(DIAGNOSTICS)))
+        self.tau = ports.vector("tau", np.zeros(6), OUTPUT, LOAD_UNITS, "control force and moment, body frame (held over the step)", DOF_NAMES,
+                                out=self._record[:6])
         refresh = self._refresh
         self.W_hat = ports.vector("W_hat", np.zeros((6, nodes)), OUTPUT, None,
                                   "weights in use: W_hat while adapting, W_bar with experience")
         self.diagnostics = {
-            name: ports.vector(name, np.zeros(6), OUTPUT, units, text, DOF_NAMES, refresh=refresh)
-            for name, units, text in (
-                ("e1", POSE_UNITS, "tracking error eta - eta_r"),
-                ("z1", None, "transformed error atanh(e1 / beta)"),
-                ("z2", VELOCITY_UNITS, "virtual-control error x2_hat - alpha"),
-                ("beta", POSE_UNITS, "funnel width"),
-                ("x2_hat", VELOCITY_UNITS, "estimated velocity eta_dot"),
-                ("d_hat", ACCELERATION_UNITS, "disturbance estimate"),
-                ("F_hat", ACCELERATION_UNITS, "NN estimate W' S(x) of the lumped uncertainty F"),
-            )
+            name: ports.vector(name, np.zeros(6), OUTPUT, units, text, DOF_NAMES, refresh=refresh,
+                               out=self._record[6 * (i + 1):6 * (i + 2)])
+            for i, (name, units, text) in enumerate(DIAGNOSTICS)
         }
         ports.scalar("mode", 0, OUTPUT, None, "0 off, 1 adaptive, 2 experience")
         ports.scalar("funnel_violation", False, OUTPUT, None, "|e1| >= beta in some DOF during the last step")
@@ -139,7 +147,8 @@ class FormationController(PortSlave):
             PointerOutput(self, name, self._counts[i:i + 1], f"{name} as one float64", fixed=True)
         # what a results table records, read with one fmi2GetInteger a row (issue 12)
         GatheredOutput(self, "record", [self.tau, *self.diagnostics.values()],
-                       f"tau, {', '.join(self.diagnostics)} as one float64 buffer (in this order)", refresh)
+                       f"tau, {', '.join(self.diagnostics)} as one float64 buffer (in this order)", refresh,
+                       buffer=self._record)
         self.core = None
         self.trigger = None  # EventTrigger, or None without triggering
         self._stale = False
@@ -219,7 +228,5 @@ class FormationController(PortSlave):
 
     def _refresh(self):
         if self._stale:
-            core, d = self.core, self.diagnostics
-            d["e1"][:], d["z1"][:], d["z2"][:], d["beta"][:] = core.e1, core.z1, core.z2, core.beta
-            d["x2_hat"][:], d["d_hat"][:], d["F_hat"][:] = core.x2_hat, core.d_hat, core.F_hat
+            self._record[6:] = self.core.diagnostics()  # the diagnostic ports, in the order of DIAGNOSTICS
             self._stale = False

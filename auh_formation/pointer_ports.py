@@ -18,8 +18,9 @@ mirrors (row-major ``name[j,k]``):
   a master in the process reads it once after Initialization Mode and then only the buffer
   (no FMI call per step; docs/deviations.md D62);
 * :class:`GatheredOutput`: a pointer output of a buffer that holds several of the slave's
-  arrays in a row (e.g. every output a results table records), gathered when its address is
-  read, so a master reads them all with one ``fmi2GetInteger`` instead of per-value calls;
+  arrays in a row (e.g. every output a results table records), gathered (or, when the arrays
+  are slices of that buffer, only refreshed) when its address is read, so a master reads them
+  all with one ``fmi2GetInteger`` instead of per-value calls;
 * :class:`PointerInput`: the master writes the address of *its* buffer; the slave reads
   from it at ``fmi2DoStep``. Size 0 or a null address (the default) means "not used".
 """

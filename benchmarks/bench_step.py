@@ -17,7 +17,9 @@ arrival of the worker's answer. The parts of step ``k`` (us):
 * ``wait``: the master waiting for the answer (completing the observers' work meanwhile, such as
   writing a row of the results, docs/deviations.md D71); ``serial``: from the answer to the next ring (the
   late reads and the exchange's step 1, which both processes wait for);
-* ``wake`` and ``answer``: the two rings' latencies.
+* ``wake`` and ``answer``: the two rings' latencies (``answer`` from the later end of the two
+  processes' parts to the master's taking the answer: it includes the rest of an observer's
+  ``complete()`` the master had begun when the worker rang).
 
 Medians over the steps (step 0 and the last left out), for all steps and by kind: the step before
 an output row (both processes read their record buffers), the row (the master's recorder and

@@ -32,14 +32,17 @@ PARALLEL = 4
 
 def _plan(seed: int = SEED, tries: int = TRIES) -> list[dict]:
     """Seeded moments: the delay after the process announced the scenario (s), a second SIGINT
-    for some tries, and a fresh (empty) build folder for one, so the SIGINT lands in the build."""
+    for some tries, and a fresh (empty) build folder for one, so the SIGINT lands in the build.
+    The first try comes at once after the announcement: on a fast machine the start is over
+    within the shortest seeded delay (0.25 s), and some try must land before the first step."""
     rng = random.Random(seed)
     plan = []
     for i in range(tries):
         stepping = i % 3 != 0  # else during the build check, FMU loading and initialization
+        delay = rng.uniform(0.0, 1.0) if stepping else rng.uniform(0.0, 0.6)
         plan.append({
             "after": "stepping" if stepping else "start",
-            "delay": rng.uniform(0.0, 1.0) if stepping else rng.uniform(0.0, 0.6),
+            "delay": 0.0 if i == 0 else delay,
             "second": rng.uniform(0.05, 0.5) if i % 4 == 3 else None,  # within the 1 s window: stop at once
             "fresh_build": i == 1,
         })

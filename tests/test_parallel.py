@@ -380,14 +380,16 @@ class _Completing:
 def test_the_master_completes_the_observations_while_the_worker_steps(tmp_path, monkeypatch):
     """D71: the parallel master calls the observers' complete() for the observation of t_k in step k,
     once its own part of the step is done and while it waits for the worker: in the steps where the
-    worker is the late process (parallel.DELAY, 10 ms at one of its points) after the master's last
-    point and before the worker's answer is in (parallel.TRACE). One process completes each right after
-    it. Checked by hand: completing right after the observation, as one process does, fails here."""
+    worker is the late process (parallel.DELAY, 30 ms at one of its points) after the master's last
+    point and before the worker's answer is in (parallel.TRACE). In the steps where the master is the
+    late one it completes what its wait left before the next observation, so no observer has to.
+    One process completes each right after it. Checked by hand: completing right after the
+    observation, as one process does, fails here, and so does leaving the rest to the observers."""
     traces = tmp_path / "traces"
     traces.mkdir()
     observers = []
     for workers in (1, 2):
-        monkeypatch.setattr(parallel, "DELAY", 1e-2 if workers > 1 else 0.0)
+        monkeypatch.setattr(parallel, "DELAY", 3e-2 if workers > 1 else 0.0)
         monkeypatch.setattr(parallel, "TRACE", str(traces) if workers > 1 else None)
         form = prepare(ring(5, workers, stop_time=0.13))
         with execution_of(form) as execution:
@@ -397,12 +399,12 @@ def test_the_master_completes_the_observations_while_the_worker_steps(tmp_path, 
             outcome = execution.run(13)
         assert outcome.completed and observer.seen == list(range(14)) and sorted(observer.completed) == observer.seen
         observers.append(observer)
-    assert {by for by, _ in observers[0].completed.values()} == {"execution"}  # right after each observation
+    for observer in observers:  # one process right after each observation, the master before the next one
+        assert {by for by, _ in observer.completed.values()} == {"execution"}
     points = {(k, point): t for k, point, t in json.loads((traces / "trace-0.json").read_text())}
     for k in range(1, 13, 2):  # the worker's turn to be late: process k % 2 (parallel._Pauses)
         by, when = observers[1].completed[k]
-        assert by == "execution" and points[k, parallel.MASTER_POINTS - 1] < when < points[k, -2], (k, by)
-    assert observers[1].completed[13][0] == "execution"  # the last one at the end of the run
+        assert points[k, parallel.MASTER_POINTS - 1] < when < points[k, -2], k
     assert_no_workers_left()
 
 

@@ -259,7 +259,7 @@ class ExecutionBase:
             if answered is not None and answered():
                 return
             complete = getattr(obs, "complete", None)
-            if complete is not None:
+            if callable(complete):
                 complete()
 
     #: a read of the observers' blocks ahead of their observation that failed: the observation fails with it

@@ -29,7 +29,9 @@ worker (a formation's master steps a share of the agents itself, see
    other slot), then steps its own simulators the same way and reads their function inputs
    for step ``k + 1`` (:class:`_Prefetched`);
 4. each worker rings its ``done`` semaphore, with a letter (a message on its pipe, written
-   after the ring) when the step failed or its FMUs logged.
+   after the ring) when the step failed or its FMUs logged; until then the master completes
+   the observations of ``t_k`` (their ``complete()``: formatting and writing a row, D71), and
+   what a step leaves of them at the start of the next one.
 
 Waiting for a ring, a process polls the semaphore for up to :data:`SPIN_TIMEOUT` before it
 blocks, when there are no more processes than cores (docs/deviations.md D53); a blocked one
@@ -1062,6 +1064,7 @@ class ParallelExecution(ExecutionBase):
         if self._deferred is not None:
             k, t = self._deferred
             self._deferred = None
+            self._complete_observations()  # what the last wait left (this process was the later one): a step late
             super()._observe(k, t)
 
     def _recheck(self, t: float) -> None:

@@ -3,8 +3,9 @@
 ``results.csv`` has a ``time`` column and then ``instance.variable`` columns, one row
 per output interval. Rows are appended to ``results.csv.partial`` and flushed, so a run
 that stops keeps what it computed (a row is read at its step and written by
-:meth:`Recorder.complete`: at once in one process, while the workers step in a parallel run,
-and always before the next row and at :meth:`Recorder.close`); :meth:`Recorder.close` adds the last completed step
+:meth:`Recorder.complete`: at once in one process; in a parallel run while the workers step, in
+that step or at the start of the next, D71; always before the next row and at
+:meth:`Recorder.close`); :meth:`Recorder.close` adds the last completed step
 (if it is not on the output grid and the instances agree on the time) and renames the file
 into place atomically.
 

@@ -29,8 +29,9 @@ INTRO = {
         "valid values. A master in the same process may hand over its buffer of `tau` through the ASAM OSMP-style "
         "Integer inputs `tau.base.lo`, `tau.base.hi`, `tau.size` (48 bytes; 0, the default: the Real ports): each "
         "doStep then copies it into the `tau` ports first. The Integer outputs `record.*` point at one float64 "
-        "buffer of every Real output (`eta`, `nu`, `eta_dot`, `F`, `tau_d`, `a_d`, 36 values), filled when "
-        "`record.base.lo` is read: a results table reads all of them with one fmi2GetInteger. The calculated "
+        "buffer of every Real output (`eta`, `nu`, `eta_dot`, `F`, `tau_d`, `a_d`, 36 values), the ports' own "
+        "array: the diagnostics are computed when `record.base.lo` is read, `eta` and `nu` follow every doStep, "
+        "and a results table reads all of them with one fmi2GetInteger. The calculated "
         "parameters `eta.*` (variability fixed) give the address of the `eta` ports' own array, updated in place at "
         "every doStep and at the same address until fmi2FreeInstance: a master in the process reads them once and "
         "then the pose without any FMI call.",
@@ -60,7 +61,8 @@ INTRO = {
         "So do the Integer outputs a master reads every step: `broadcasts.*`, `mode.*` and `funnel_violations.*` "
         "each point at one float64 holding the Integer's value (fixed). "
         "The output `record.*` points at `tau`, `e1`, `z1`, `z2`, `beta`, `x2_hat`, `d_hat` and `F_hat` in one "
-        "buffer (48 float64), filled when `record.base.lo` is read, for a results table.",
+        "buffer (48 float64), the ports' own array, for a results table: the diagnostics are computed when "
+        "`record.base.lo` is read, `tau` follows every doStep.",
     ),
     "leader": (
         "Virtual leader",

@@ -30,7 +30,8 @@ differ when one vCPU runs slower than the other, which a share (``--master-agent
 formation's own, ``simulation.master_agents``) can only follow a whole agent at a time. ``--json`` prints
 ``{"runs": [{"agents": N, "master_agents": M, "one_process_step_us": .., "two_process_step_mean_us": ..,
 "parts_us": {part: median}, "by_kind_us": {kind: {part: median}}, "agent_step_us": {"worker": ..,
-"master": ..}}, ...]}``.
+"master": ..}, "balanced_master_agents": ..}, ...]}``, the last the share that the run's normal steps
+would balance best (:func:`balanced_share`; a VM whose vCPUs change speed gives another one next run).
 """
 
 from __future__ import annotations
@@ -117,6 +118,18 @@ def agent_step_costs(parts: dict[int, dict[str, float]], every: int, last: int, 
             "master": 1e6 * statistics.median(p["master"] - p["observers"] for p in steps) / master_agents}
 
 
+def balanced_share(worker: float, master: float, costs: dict[str, float], agents: int, master_agents: int) -> int:
+    """The master's share of ``agents`` that a run's normal steps would balance best: moving ``d`` agents
+    to the master makes its part ``master + d costs["master"]`` and the worker's ``worker - d
+    costs["worker"]`` (us, :func:`agent_step_costs`), and a step waits for the longer one; from 1 to
+    ``agents - 1``, the run's own share when no other is shorter."""
+    def step(share):
+        d = share - master_agents
+        return max(master + d * costs["master"], worker - d * costs["worker"])
+
+    return min(range(1, agents), key=lambda share: (step(share), share != master_agents))
+
+
 def measure(agents: int, stop_time: float, master_agents: int | None = None) -> dict:
     """One run in one process and one traced run on 2 processes (the master stepping ``master_agents``
     agents, None: the formation's share); the 2-process step's parts."""
@@ -131,9 +144,12 @@ def measure(agents: int, stop_time: float, master_agents: int | None = None) -> 
     every = ring_scenario(agents, stop_time).output_every
     share = master_share(agents, 2) if master_agents is None else master_agents
     parts = step_parts(master, worker)
+    summary = summarize(parts, every, steps - 1)
+    costs = agent_step_costs(parts, every, steps - 1, agents, share)
+    other = summary["by_kind_us"]["other"]
     return {"agents": agents, "master_agents": share, "steps": steps, "one_process_step_us": 1e6 * one_wall / steps,
-            **summarize(parts, every, steps - 1),
-            "agent_step_us": agent_step_costs(parts, every, steps - 1, agents, share)}
+            **summary, "agent_step_us": costs,
+            "balanced_master_agents": balanced_share(other["worker"], other["master"], costs, agents, share)}
 
 
 def main(argv=None) -> int:
@@ -164,6 +180,8 @@ def main(argv=None) -> int:
             cost, m = run["agent_step_us"], run["master_agents"]
             print(f"  an agent's step (other steps): {cost['worker']:.0f} us in the worker ({run['agents'] - m} "
                   f"agents), {cost['master']:.0f} us in the master ({m} agents, the leader and its reads included)")
+            print(f"  this run's normal steps balance best with the master stepping {run['balanced_master_agents']} "
+                  f"agents (--master-agents, simulation.master_agents)")
     if args.json:
         print(json.dumps({"runs": runs}))
     return 0

@@ -443,6 +443,21 @@ def test_bench_step_parts_from_known_time_stamps():
         agent_step_costs(parts, 1, 3, 16, 7)  # a row every step
 
 
+@pytest.mark.parametrize("worker, master, expected", [
+    (850.0, 800.0, 7),    # a step of 850 us; one more agent in the master: max(900, 756) -> worse
+    (1200.0, 800.0, 9),   # 8: max(900, 1106), 9: max(1000, 1011), 10: max(1100, 917)
+    (500.0, 1000.0, 4),   # 6: max(900, 594), 5: max(800, 689), 4: max(700, 783), 3: max(600, 878)
+    (850.0, 850.0, 7),    # balanced: the run's own share
+])
+def test_bench_step_balanced_share_minimises_the_longer_part(worker, master, expected):
+    """bench_step.balanced_share: moving d agents to the master adds d of its agents' cost to its part
+    and takes d of the worker's from the worker's (100 and 94.4 us here, 7 of 16 agents in the master);
+    the share whose longer part is shortest, computed by hand in the comments."""
+    from bench_step import balanced_share
+
+    assert balanced_share(worker, master, {"worker": 850.0 / 9, "master": 100.0}, 16, 7) == expected
+
+
 def _shared_function_layout(data, clock, failed):
     """Three inputs in place, gated by counters of 1 and 2 slots, and three outputs in place, over ``data``."""
     inputs, outputs = [], []

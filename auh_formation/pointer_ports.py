@@ -17,10 +17,9 @@ mirrors (row-major ``name[j,k]``):
   an array the slave updates in place, the same from instantiation to ``fmi2FreeInstance``, so
   a master in the process reads it once after Initialization Mode and then only the buffer
   (no FMI call per step; docs/deviations.md D62);
-* :class:`GatheredOutput`: a pointer output of a buffer that holds several of the slave's
-  arrays in a row (e.g. every output a results table records), gathered (or, when the arrays
-  are slices of that buffer, only refreshed) when its address is read, so a master reads them
-  all with one ``fmi2GetInteger`` instead of per-value calls;
+* :class:`GatheredOutput`: a pointer output of a buffer whose slices are several of the slave's
+  ports (e.g. every output a results table records), refreshed when its address is read, so a
+  master reads them all with one ``fmi2GetInteger`` instead of per-value calls;
 * :class:`PointerInput`: the master writes the address of *its* buffer; the slave reads
   from it at ``fmi2DoStep``. Size 0 or a null address (the default) means "not used".
 """
@@ -139,36 +138,24 @@ class PointerOutput:
 
 
 class GatheredOutput(PointerOutput):
-    """A :class:`PointerOutput` of one buffer holding ``arrays`` (the slave's ports) one after the other.
+    """A :class:`PointerOutput` of ``buffer``, whose consecutive slices are ``arrays`` (the slave's ports,
+    made with ``PortMap.vector(..., out=...)``), in order.
 
-    The buffer is gathered whenever ``<name>.base.lo`` is read, after ``refresh``
-    (the ports' own refresh, for outputs computed on demand): the ports stay the one place the
-    slave writes, and a master pays for the copy only when it reads the address. (So it is never
-    fixed: a fixed output is read without asking.) When the ports already are consecutive slices of
-    one array (``PortMap.vector(..., out=...)``), ``buffer`` is that array and there is nothing to
-    copy: a read only refreshes.
+    ``refresh`` (the ports' own, for outputs computed on demand) runs whenever ``<name>.base.lo`` is
+    read: the ports are the one place the slave writes, so a read copies nothing. (So it is never
+    fixed: a fixed output is read without asking.)
     """
 
-    def __init__(self, slave, name: str, arrays, description: str, refresh=None, buffer: np.ndarray | None = None):
-        parts = [a.ravel() for a in arrays]  # views (ravel of a contiguous port): the ports themselves
-        if buffer is not None:
-            at = buffer.ctypes.data
-            for part in parts:
-                if part.ctypes.data != at or part.base is None:
-                    raise ValueError(f"{name}: the ports must be the buffer's consecutive slices, in order")
-                at += part.nbytes
-            if at != buffer.ctypes.data + buffer.nbytes:
-                raise ValueError(f"{name}: the ports hold {sum(a.size for a in parts)} values, the buffer {buffer.size}")
-            super().__init__(slave, name, buffer, description, refresh=refresh)
-            return
-        buffer = np.zeros(sum(a.size for a in parts))
-
-        def gather():
-            if refresh is not None:
-                refresh()
-            np.concatenate(parts, out=buffer)
-
-        super().__init__(slave, name, buffer, description, refresh=gather)
+    def __init__(self, slave, name: str, arrays, description: str, refresh=None, *, buffer: np.ndarray):
+        at = buffer.ctypes.data
+        for part in (a.ravel() for a in arrays):  # views (ravel of a contiguous port): the ports themselves
+            if part.ctypes.data != at or part.base is None:
+                raise ValueError(f"{name}: the ports must be the buffer's consecutive slices, in order")
+            at += part.nbytes
+        if at != buffer.ctypes.data + buffer.nbytes:
+            held = (at - buffer.ctypes.data) // 8
+            raise ValueError(f"{name}: the ports hold {held} values, the buffer {buffer.size}")
+        super().__init__(slave, name, buffer, description, refresh=refresh)
 
 
 class PointerInput:

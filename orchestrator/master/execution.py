@@ -205,6 +205,8 @@ class ExecutionBase:
         algorithm = self.algorithm
         wall0 = wallclock.perf_counter()
         done, stepping = 0, False
+        # the observers' complete() methods, looked up once a run rather than at every step (D71)
+        self._completions = [c for c in (getattr(obs, "complete", None) for obs in self.observers) if callable(c)]
         try:
             self._start_run()
             wall0 = wallclock.perf_counter()  # the data paths are complete: the stepping loop's clock
@@ -251,16 +253,15 @@ class ExecutionBase:
 
     #: whether the observers' ``complete()`` waits for a moment the execution would wait anyway (D71)
     completes_later = False
+    _completions: tuple = ()  # the observers' complete() methods in order, set by run()
 
     def _complete_observations(self, answered: Callable[[], bool] | None = None) -> None:
         """Each observer's ``complete()`` (see :meth:`add_observer`), in order; with ``answered``, only
         as long as it answers False (the parallel master: until its workers finished their step)."""
-        for obs in self.observers:
+        for complete in self._completions:
             if answered is not None and answered():
                 return
-            complete = getattr(obs, "complete", None)
-            if callable(complete):
-                complete()
+            complete()
 
     #: a read of the observers' blocks ahead of their observation that failed: the observation fails with it
     _read_failure: SimulationError | None = None

@@ -19,7 +19,9 @@ arrival of the worker's answer. The parts of step ``k`` (us):
   late reads and the exchange's step 1, which both processes wait for);
 * ``wake`` and ``answer``: the two rings' latencies (``answer`` from the later end of the two
   processes' parts to the master's taking the answer: it includes the rest of an observer's
-  ``complete()`` the master had begun when the worker rang).
+  ``complete()`` the master had begun when the worker rang);
+* ``m_sims`` and ``w_sims``: inside the master's and the worker's parts, the stepping of their
+  simulators (their inputs and doSteps; the master's includes the leader).
 
 Medians over the steps (step 0 and the last left out), for all steps and by kind: the step before
 an output row (both processes read their record buffers), the row (the master's recorder and
@@ -30,8 +32,12 @@ differ when one vCPU runs slower than the other, which a share (``--master-agent
 formation's own, ``simulation.master_agents``) can only follow a whole agent at a time. ``--json`` prints
 ``{"runs": [{"agents": N, "master_agents": M, "one_process_step_us": .., "two_process_step_mean_us": ..,
 "parts_us": {part: median}, "by_kind_us": {kind: {part: median}}, "agent_step_us": {"worker": ..,
-"master": ..}, "balanced_master_agents": ..}, ...]}``, the last the share that the run's normal steps
-would balance best (:func:`balanced_share`; a VM whose vCPUs change speed gives another one next run).
+"master": ..}, "balanced_master_agents": .., "leader_step_us": .., "master_work_agent_steps": ..,
+"master_work_model": ..}, ...]}``: the share that the run's normal steps would balance best
+(:func:`balanced_share`; a VM whose vCPUs change speed gives another one next run), the leader's doStep
+(timed in the master, :func:`timed_steps`), and the master's own work less the worker's in agent steps,
+each process's counted in its own agents' steps so that the vCPUs' speeds cancel (:func:`master_work`),
+against what :data:`~orchestrator.formation.structure.MASTER_WORK` gives.
 """
 
 from __future__ import annotations
@@ -41,6 +47,8 @@ import json
 import statistics
 import sys
 import tempfile
+import time
+from contextlib import contextmanager
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -48,14 +56,18 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from bench_scale import ring_scenario, stepping_time  # noqa: E402
-from orchestrator.formation.structure import master_share  # noqa: E402
+from orchestrator.formation.structure import MASTER_WORK, master_share  # noqa: E402
 from orchestrator.master import parallel  # noqa: E402
+from orchestrator.master.slave import Slave  # noqa: E402
 
 START, ANSWERED = -1, -2  # the trace's pseudo-points (parallel.TRACE)
 #: the master's points (parallel.MASTER_POINTS) that bound its parts: after the ring and its rows of the
 #: exchange, after the observers, after its last read ahead; the worker's last point (after publishing)
 RUNG, OBSERVED, READ_AHEAD, PUBLISHED = 0, 1, parallel.MASTER_POINTS - 1, parallel.WORKER_POINTS - 1
-PARTS = ("step", "worker", "master", "observers", "wait", "serial", "wake", "answer")
+#: the points around each process's stepping of its simulators (``step_simulators``: their inputs and doSteps)
+MASTER_STEPS, WORKER_STEPS = (3, 4), (2, 3)
+PARTS = ("step", "worker", "master", "observers", "wait", "serial", "wake", "answer", "m_sims", "w_sims")
+LEADER = "leader"  # the simulator the master steps besides its agents (timed apart, master_work)
 
 
 def step_parts(master: list, worker: list) -> dict[int, dict[str, float]]:
@@ -65,8 +77,9 @@ def step_parts(master: list, worker: list) -> dict[int, dict[str, float]]:
     w = {(k, point): t for k, point, t in worker}
     parts = {}
     for k in sorted({k for k, _ in m}):
-        keys_m = [(k, START), (k, RUNG), (k, OBSERVED), (k, READ_AHEAD), (k, ANSWERED), (k + 1, START)]
-        keys_w = [(k, START), (k, PUBLISHED)]
+        keys_m = [(k, START), (k, RUNG), (k, OBSERVED), (k, READ_AHEAD), (k, ANSWERED), (k + 1, START),
+                  (k, MASTER_STEPS[0]), (k, MASTER_STEPS[1])]
+        keys_w = [(k, START), (k, WORKER_STEPS[0]), (k, WORKER_STEPS[1]), (k, PUBLISHED)]
         if not all(key in m for key in keys_m) or not all(key in w for key in keys_w):
             continue
         parts[k] = {
@@ -78,6 +91,8 @@ def step_parts(master: list, worker: list) -> dict[int, dict[str, float]]:
             "serial": m[k + 1, START] - m[k, ANSWERED],
             "wake": w[k, START] - m[k, START],
             "answer": m[k, ANSWERED] - max(w[k, PUBLISHED], m[k, READ_AHEAD]),
+            "m_sims": m[k, MASTER_STEPS[1]] - m[k, MASTER_STEPS[0]],
+            "w_sims": w[k, WORKER_STEPS[1]] - w[k, WORKER_STEPS[0]],
         }
     return parts
 
@@ -106,16 +121,64 @@ def summarize(parts: dict[int, dict[str, float]], every: int, last: int) -> dict
             "two_process_step_mean_us": 1e6 * statistics.mean(p["step"] for p in steps.values())}
 
 
+def _other_steps(parts: dict[int, dict[str, float]], every: int, last: int) -> list[dict[str, float]]:
+    """The parts of steps 1 .. ``last - 1`` of :func:`kind_of` ``other``."""
+    steps = [p for k, p in parts.items() if 0 < k < last and kind_of(k, every) == "other"]
+    if not steps:
+        raise SystemExit("bench_step: the traces cover no step without an output row (is the run too short?)")
+    return steps
+
+
 def agent_step_costs(parts: dict[int, dict[str, float]], every: int, last: int, agents: int,
                      master_agents: int) -> dict[str, float]:
     """What an agent's step costs (us) in each process, over the steps 1 .. ``last - 1`` of
     :func:`kind_of` ``other``: the median worker part over the worker's ``agents - master_agents``
     agents, and the median of the master's part less its observers over its ``master_agents``."""
-    steps = [p for k, p in parts.items() if 0 < k < last and kind_of(k, every) == "other"]
-    if not steps:
-        raise SystemExit("bench_step: the traces cover no step without an output row (is the run too short?)")
+    steps = _other_steps(parts, every, last)
     return {"worker": 1e6 * statistics.median(p["worker"] for p in steps) / (agents - master_agents),
             "master": 1e6 * statistics.median(p["master"] - p["observers"] for p in steps) / master_agents}
+
+
+def master_work(parts: dict[int, dict[str, float]], every: int, last: int, agents: int, master_agents: int,
+                leader: float) -> float:
+    """The master's own work in a step less the worker's, in agent steps: ``e`` of
+    :data:`~orchestrator.formation.structure.MASTER_WORK`, the share balancing ``m + e = N - m``.
+
+    Over the steps 1 .. ``last - 1`` of :func:`kind_of` ``other`` (medians): an agent's step costs
+    ``c_w = w_sims / (N - m)`` in the worker and ``c_m = (m_sims - leader) / m`` in the master (their
+    simulators' inputs and doSteps, the master's less its ``leader`` doStep, s). Each process's work
+    besides its agents, ``master - m c_m`` and ``worker - (N - m) c_w`` (the leader and the observers;
+    the worker's rows of the exchange and its publishing), is counted in its own agents' steps, so
+    the two vCPUs' speeds cancel: ``e = master / c_m - worker / c_w + N - 2 m``.
+    """
+    steps = _other_steps(parts, every, last)
+
+    def median(part):
+        return statistics.median(p[part] for p in steps)
+
+    c_w = median("w_sims") / (agents - master_agents)
+    c_m = (median("m_sims") - leader) / master_agents
+    return median("master") / c_m - median("worker") / c_w + agents - 2 * master_agents
+
+
+@contextmanager
+def timed_steps(name: str):
+    """The durations (s) of the doSteps of simulator ``name`` in this process while inside (a list that
+    fills): :class:`~orchestrator.master.slave.Slave.do_step` wrapped for that name only."""
+    durations, original = [], Slave.do_step
+
+    def do_step(self, t, h):
+        if self.name != name:
+            return original(self, t, h)
+        start = time.perf_counter()
+        original(self, t, h)
+        durations.append(time.perf_counter() - start)
+
+    Slave.do_step = do_step
+    try:
+        yield durations
+    finally:
+        Slave.do_step = original
 
 
 def balanced_share(worker: float, master: float, costs: dict[str, float], agents: int, master_agents: int) -> int:
@@ -134,7 +197,7 @@ def measure(agents: int, stop_time: float, master_agents: int | None = None) -> 
     """One run in one process and one traced run on 2 processes (the master stepping ``master_agents``
     agents, None: the formation's share); the 2-process step's parts."""
     one_wall, steps, _ = stepping_time(agents, 1, stop_time)
-    with tempfile.TemporaryDirectory(prefix="auh_bench_step_") as traces:
+    with tempfile.TemporaryDirectory(prefix="auh_bench_step_") as traces, timed_steps(LEADER) as leader:
         parallel.TRACE = traces
         try:
             stepping_time(agents, 2, stop_time, master_agents)
@@ -149,7 +212,10 @@ def measure(agents: int, stop_time: float, master_agents: int | None = None) -> 
     other = summary["by_kind_us"]["other"]
     return {"agents": agents, "master_agents": share, "steps": steps, "one_process_step_us": 1e6 * one_wall / steps,
             **summary, "agent_step_us": costs,
-            "balanced_master_agents": balanced_share(other["worker"], other["master"], costs, agents, share)}
+            "balanced_master_agents": balanced_share(other["worker"], other["master"], costs, agents, share),
+            "leader_step_us": 1e6 * statistics.median(leader),
+            "master_work_agent_steps": master_work(parts, every, steps - 1, agents, share, statistics.median(leader)),
+            "master_work_model": MASTER_WORK[0] + MASTER_WORK[1] * agents}
 
 
 def main(argv=None) -> int:
@@ -182,6 +248,9 @@ def main(argv=None) -> int:
                   f"agents), {cost['master']:.0f} us in the master ({m} agents, the leader and its reads included)")
             print(f"  this run's normal steps balance best with the master stepping {run['balanced_master_agents']} "
                   f"agents (--master-agents, simulation.master_agents)")
+            print(f"  the master's own work less the worker's: {run['master_work_agent_steps']:.2f} agent steps, each "
+                  f"process's in its own (the leader's doStep {run['leader_step_us']:.0f} us); MASTER_WORK gives "
+                  f"{run['master_work_model']:.2f}")
     if args.json:
         print(json.dumps({"runs": runs}))
     return 0

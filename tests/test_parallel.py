@@ -223,7 +223,7 @@ def test_the_exchange_s_ports_are_the_shared_memory_and_the_master_copies_no_wor
 
 
 @pytest.mark.parametrize("agents, workers, split, late", [
-    (16, 2, True, {"in[9]", "in[15]"}),  # the worker's rows 0..8 read the master's 9 and 15 (a ring)
+    (16, 2, True, {"in[8]", "in[15]"}),  # the worker's rows 0..7 read the master's 8 and 15 (a ring)
     (4, 2, True, {"in[2]", "in[3]"}),
     (5, 3, False, set()),  # worker 1's rows read worker 2's inputs, which it may publish meanwhile
 ])
@@ -324,14 +324,20 @@ def test_the_trace_of_a_parallel_run_follows_the_hand_shake(tmp_path, monkeypatc
     """parallel.TRACE: each process time-stamps every step on one clock. In every step the master's
     start, its 8 points and the answer come in order, the worker's start and 5 points too; the worker
     starts after the master's ring and answers before the master takes the answer, which comes before
-    the next ring; bench_step's parts of a step add up to it. The table equals one process's."""
-    from bench_step import step_parts
+    the next ring; bench_step's parts of a step add up to it, and its timing of the leader's doSteps (in
+    the master) times each once and leaves the class as it was. The table equals one process's."""
+    from bench_step import step_parts, timed_steps
+
+    from orchestrator.master.slave import Slave
 
     traces = tmp_path / "traces"
     traces.mkdir()
     assert run_scenario(ring(5, 1, stop_time=0.05), tmp_path / "one").complete
     monkeypatch.setattr(parallel, "TRACE", str(traces))
-    result = run_scenario(ring(5, 2, stop_time=0.05), tmp_path / "two")
+    do_step = Slave.do_step
+    with timed_steps("leader") as leader:
+        result = run_scenario(ring(5, 2, stop_time=0.05), tmp_path / "two")
+    assert Slave.do_step is do_step and len(leader) == 5 and min(leader) > 0.0
     assert result.complete and result.outcome.steps == 5
     assert (tmp_path / "one" / "results.csv").read_bytes() == (tmp_path / "two" / "results.csv").read_bytes()
     master, worker = (json.loads((traces / f"trace-{me}.json").read_text()) for me in (0, 1))
@@ -352,6 +358,7 @@ def test_the_trace_of_a_parallel_run_follows_the_hand_shake(tmp_path, monkeypatc
     for p in parts.values():
         assert_allclose(p["master"] + p["wait"] + p["serial"], p["step"], rtol=1e-12)
         assert min(p.values()) >= 0.0
+        assert p["m_sims"] < p["master"] and p["w_sims"] < p["worker"]
     assert_no_workers_left()
 
 
@@ -411,7 +418,7 @@ def test_the_master_completes_the_observations_while_the_worker_steps(tmp_path, 
 def test_bench_step_parts_from_known_time_stamps():
     """bench_step's parts, kinds and medians of hand-made traces (a step of 1.2 s, the worker waking at
     0.05 s and answering at 0.9 s, the master's last read ahead at 0.8 s and the answer in at 1.0 s)."""
-    from bench_step import agent_step_costs, kind_of, step_parts, summarize
+    from bench_step import agent_step_costs, kind_of, master_work, step_parts, summarize
 
     def master(k):
         start = 1.2 * k
@@ -424,7 +431,7 @@ def test_bench_step_parts_from_known_time_stamps():
     parts = step_parts([e for k in range(4) for e in master(k)], [e for k in range(4) for e in worker(k)])
     assert sorted(parts) == [0, 1, 2]
     expected = {"step": 1.2, "worker": 0.85, "master": 0.8, "observers": 0.1, "wait": 0.2, "serial": 0.2,
-                "wake": 0.05, "answer": 0.1}
+                "wake": 0.05, "answer": 0.1, "m_sims": 0.1, "w_sims": 0.2}
     for p in parts.values():
         assert p.keys() == expected.keys()
         assert_allclose([p[n] for n in expected], list(expected.values()), rtol=1e-12, atol=1e-12)
@@ -441,6 +448,11 @@ def test_bench_step_parts_from_known_time_stamps():
     assert_allclose(list(agent_step_costs(parts, 10, 3, 16, 7).values()), [0.85e6 / 9, 0.7e6 / 7], rtol=1e-12)
     with pytest.raises(SystemExit, match="no step without an output row"):
         agent_step_costs(parts, 1, 3, 16, 7)  # a row every step
+    # the master's own work: an agent steps in 0.2 s / 9 in the worker and (0.1 - 0.03) s / 7 in the master;
+    # their parts are 0.85 / (0.2 / 9) = 38.25 and 0.8 / 0.01 = 80 agent steps, of which 9 and 7 are agents'
+    assert_allclose(master_work(parts, 10, 3, 16, 7, 0.03), (80 - 7) - (38.25 - 9), rtol=1e-12)
+    with pytest.raises(SystemExit, match="no step without an output row"):
+        master_work(parts, 1, 3, 16, 7, 0.03)
 
 
 @pytest.mark.parametrize("worker, master, expected", [
@@ -1087,10 +1099,10 @@ def test_stop_ends_cleanly_with_the_same_table_and_no_worker_left(tmp_path, stop
         (5, 2, None, [[1, 2, 3], [4, 5]]),
         (5, 3, None, [[1, 2], [3, 4], [5]]),
         (4, 4, None, [[1], [2], [3], [4]]),
-        (16, 2, None, [list(range(1, 10)), list(range(10, 17))]),  # the master's own work: one agent less
-        (64, 2, None, [list(range(1, 36)), list(range(36, 65))]),
-        (16, 3, None, [list(range(1, 7)), list(range(7, 13)), list(range(13, 17))]),
-        (16, 2, 8, [list(range(1, 9)), list(range(9, 17))]),  # as the scenario says
+        (16, 2, None, [list(range(1, 9)), list(range(9, 17))]),
+        (64, 2, None, [list(range(1, 34)), list(range(34, 65))]),  # the master's own work: one agent less
+        (16, 3, None, [list(range(1, 7)), list(range(7, 12)), list(range(12, 17))]),
+        (16, 2, 7, [list(range(1, 10)), list(range(10, 17))]),  # as the scenario says
         (6, 3, 3, [[1, 2], [3], [4, 5, 6]]),
         (4, 1, 2, [[1, 2, 3, 4]]),  # one process steps them all
     ],

@@ -101,11 +101,12 @@ def weight_ports(nodes: int) -> tuple[list[str], list[str]]:
     return [f"W_hat[{i}]" for i in idx], [f"W_sum[{i}]" for i in idx]
 
 
-#: The parallel master's own work in a step besides its agents' (the leader, the observers and the
-#: recorder, the weight exchange's bookkeeping), in agent steps: ``MASTER_WORK[0] + MASTER_WORK[1] * N``
-#: for ``N`` agents, measured with the paper's settings on 2 processes (0.78 at N = 4, 1.94 at 16,
-#: 5.95 at 64; docs/deviations.md D67)
-MASTER_WORK = (0.43, 0.086)
+#: The parallel master's own work in a step besides its agents' (the leader, the observers, the weight
+#: exchange's bookkeeping) less a worker's besides its agents' (its rows of the exchange, its publishing), in
+#: agent steps: ``MASTER_WORK[0] + MASTER_WORK[1] * N`` for ``N`` agents, measured with the paper's settings
+#: on 2 processes by ``benchmarks/bench_step.py`` (``master_work``, each process's work in its own agents'
+#: steps: 0.23 at N = 4, 0.33 at 8, 0.36 at 16, 0.74 at 32, 1.36 at 64 with an even split; docs/deviations.md D67)
+MASTER_WORK = (0.25, 0.016)
 
 
 def master_share(agents: int, workers: int) -> int:

@@ -112,7 +112,7 @@ MASTER_WORK = (0.25, 0.016)
 def master_share(agents: int, workers: int) -> int:
     """How many of ``agents`` the master of ``workers`` processes steps itself, so that it finishes its
     share of a step when the workers finish theirs: ``m`` with ``m + e = (agents - m) / (workers - 1)``,
-    ``e`` the master's own work in agent steps (:data:`MASTER_WORK`), rounded half up and kept from
+    ``e`` the master's own work less a worker's in agent steps (:data:`MASTER_WORK`), rounded half up, kept from
     1 to ``agents - (workers - 1)`` (every worker steps one agent at least). One process steps them all."""
     if workers == 1:
         return agents

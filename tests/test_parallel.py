@@ -530,11 +530,20 @@ def test_shared_transfers_leave_ports_that_are_copied_or_ungated_to_their_own_ca
 @pytest.mark.parametrize("cores, processes, spins", [(2, 2, True), (2, 3, False), (4, 4, True), (1, 2, False)])
 def test_processes_poll_between_the_steps_only_when_each_has_a_core(monkeypatch, cores, processes, spins):
     """D53: polling instead of sleeping pays when every process has a core, and would take the
-    core from a stepping process otherwise."""
-    monkeypatch.setattr(os, "cpu_count", lambda: cores)
+    core from a stepping process otherwise (the cores this process may run on)."""
+    monkeypatch.setattr(parallel, "available_cores", lambda: cores)  # (its own name for it)
     execution = execution_of(prepare(ring(4, processes)))  # not entered: no process started
     assert len(execution.partition) == processes - 1
     assert execution.spin == (SPIN_TIMEOUT if spins else 0.0)
+
+
+def test_the_cores_available_are_the_affinity_mask_s_where_there_is_one(monkeypatch):
+    """taskset or a container's cpuset limits a process to some of the machine's cores: those count."""
+    monkeypatch.setattr(os, "cpu_count", lambda: 8)
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {3}, raising=False)
+    assert parallel.available_cores() == 1
+    monkeypatch.delattr(os, "sched_getaffinity")  # as on macOS and Windows
+    assert parallel.available_cores() == 8
 
 
 def test_a_failing_plant_in_a_worker_ends_with_exit_1_and_the_same_partial_table(tmp_path, capsys):

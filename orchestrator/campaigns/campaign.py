@@ -40,7 +40,7 @@ from auh_formation.files import atomic_write_text
 # The project's scenario and run API, in one place (see the module docstring).
 from ..formation.scenario import Scenario, ScenarioError, load_scenario, parse_scenario, with_overrides
 from ..formation.structure import formation
-from ..master.execution import temporary_environment
+from ..master.execution import available_cores, temporary_environment
 from ..runner import InputError, prepare, run_scenario
 from .sweep_file import Case, Sweep, SweepError, expand, load_sweep
 
@@ -435,7 +435,7 @@ def engine(workers: int | None, scheduler: str | None, log):
             if scheduler is None:
                 with warnings.catch_warnings():  # "port 8787 in use": the address we print says where it went
                     warnings.filterwarnings("ignore", message="Port .* is already in use")
-                    cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                    cluster = LocalCluster(n_workers=workers or available_cores(), threads_per_worker=1,
                                            processes=True, silence_logs=logging.ERROR)
                 client = Client(cluster)
             else:

@@ -83,6 +83,17 @@ def temporary_environment(values: dict[str, str]):
                 os.environ[key] = value
 
 
+def available_cores() -> int:
+    """The cores this process may run on: its affinity mask where the platform has one (``taskset``, a
+    container's cpuset), else the machine's. Pinned to one core of two, two processes that poll for
+    each other took 2.7-3.0 times one process's stepping, against 1.3 times blocking at once
+    (docs/deviations.md D53)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # (macOS, Windows)
+        return os.cpu_count() or 1
+
+
 @contextmanager
 def collection_paused():
     """Python's garbage collector off inside the block, as it was after it (nested blocks too).

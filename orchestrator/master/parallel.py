@@ -34,7 +34,7 @@ worker (a formation's master steps a share of the agents itself, see
    what a step leaves of them at the start of the next one.
 
 Waiting for a ring, a process polls the semaphore for up to :data:`SPIN_TIMEOUT` before it
-blocks, when there are no more processes than cores (docs/deviations.md D53); a blocked one
+blocks, when there are no more processes than cores it may run on (docs/deviations.md D53); a blocked one
 looks every :data:`ALIVE_CHECK` s whether the other side still lives (D66). Commands other
 than a step are pickled messages on the pipe, each announced by a ring of ``go`` with a letter.
 
@@ -87,8 +87,8 @@ import numpy as np
 
 from .algorithm import (FixedStepAlgorithm, binary_block, block_of, calculate_functions, propagate,
                         resolve_connections, resolve_functions, step_simulators)
-from .execution import (SINGLE_THREADED_BLAS, ExecutionBase, IntegerSource, instantiate, read_descriptions,
-                        resolve_descriptions, temporary_environment)
+from .execution import (SINGLE_THREADED_BLAS, ExecutionBase, IntegerSource, available_cores, instantiate,
+                        read_descriptions, resolve_descriptions, temporary_environment)
 from .slave import BinaryBlock, SimulationError, Slave, exit_skipping_library_teardown, unpack
 from .structure import StructureError, SystemStructure
 
@@ -96,8 +96,10 @@ MASTER = -1  # owner index of the master process's simulators
 QUIT = b"q"
 SHUTDOWN_TIMEOUT = 10.0  # s a worker gets to free its instances after the quit byte
 #: s a process polls for the other side of a step's hand-shake before it blocks in the kernel (when
-#: there are no more processes than cores): a process that sleeps between the steps wakes up late (D53)
-SPIN_TIMEOUT = 0.002
+#: there are no more processes than cores): a process that sleeps between the steps wakes up late, and
+#: on a VM whose vCPUs the host pauses for milliseconds a 2-ms poll (until stop 23) still blocked in
+#: one step in 15-50 and stalled the next ones (D53)
+SPIN_TIMEOUT = 0.05
 #: s between two looks at whether the other side of a blocked hand-shake still lives (D66)
 ALIVE_CHECK = 0.05
 #: whether a semaphore wait with a time-out blocks in the kernel: macOS has no ``sem_timedwait``, and
@@ -879,7 +881,7 @@ class ParallelExecution(ExecutionBase):
         self.functions: list = []
         self._prefetch_failure: SimulationError | None = None
         # this process and the workers each on a core of their own: poll, do not sleep, between steps
-        self.spin = SPIN_TIMEOUT if len(self.partition) + 1 <= (os.cpu_count() or 1) else 0.0
+        self.spin = SPIN_TIMEOUT if len(self.partition) + 1 <= available_cores() else 0.0
         # DELAY and TRACE are read when the execution is made (tests and bench_step set them)
         self._pause = _Pauses(DELAY, 0, len(self.partition) + 1, MASTER_POINTS, TRACE)
 

@@ -37,6 +37,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from orchestrator.formation.scenario import Scenario, parse_scenario  # noqa: E402
+from orchestrator.master.execution import available_cores  # noqa: E402
 from orchestrator.runner import run_scenario  # noqa: E402
 
 PAPER = ROOT / "scenarios" / "paper_lozenge.toml"
@@ -145,8 +146,8 @@ def _counts(text: str, flag: str) -> list[int]:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--agents", default="4,16,64", help="formation sizes N, comma-separated (default 4,16,64)")
-    parser.add_argument("--workers", default=f"1,{os.cpu_count() or 1}",
-                        help="worker counts K, comma-separated (default 1 and the core count)")
+    parser.add_argument("--workers", default=f"1,{available_cores()}",
+                        help="worker counts K, comma-separated (default 1 and the cores this process may run on)")
     parser.add_argument("--stop-time", type=float, default=2.0, metavar="T", help="simulated s per run (default 2)")
     parser.add_argument("--repeat", type=int, default=3, help="runs per (N, K); the median is reported (default 3)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")

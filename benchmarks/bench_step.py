@@ -21,7 +21,8 @@ arrival of the worker's answer. The parts of step ``k`` (us):
   processes' parts to the master's taking the answer: it includes the rest of an observer's
   ``complete()`` the master had begun when the worker rang);
 * ``m_sims`` and ``w_sims``: inside the master's and the worker's parts, the stepping of their
-  simulators (their inputs and doSteps; the master's includes the leader).
+  simulators (their inputs and doSteps; the master's includes the leader, the worker's its wait for
+  the master's rows of the exchange, D70, which has rung by then in a normal step).
 
 Medians over the steps (step 0 and the last left out), for all steps and by kind: the step before
 an output row (both processes read their record buffers), the row (the master's recorder and
@@ -158,13 +159,17 @@ def master_work(parts: dict[int, dict[str, float]], every: int, last: int, agent
 
     c_w = median("w_sims") / (agents - master_agents)
     c_m = (median("m_sims") - leader) / master_agents
+    if not (c_w > 0 and c_m > 0):
+        raise SystemExit(f"bench_step: an agent's step came out at {1e6 * c_m:.1f} us in the master and {1e6 * c_w:.1f} us "
+                         "in the worker (the leader's doStep outweighs the master's agents?); give each process more agents")
     return median("master") / c_m - median("worker") / c_w + agents - 2 * master_agents
 
 
 @contextmanager
 def timed_steps(name: str):
     """The durations (s) of the doSteps of simulator ``name`` in this process while inside (a list that
-    fills): :class:`~orchestrator.master.slave.Slave.do_step` wrapped for that name only."""
+    fills, a doStep each): :class:`~orchestrator.master.slave.Slave.do_step` wrapped, which adds a call
+    and a comparison (under 1 us) to every doStep of this process, and a timing to that name's only."""
     durations, original = [], Slave.do_step
 
     def do_step(self, t, h):

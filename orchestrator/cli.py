@@ -155,7 +155,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=_path, default=None, help="campaign folder (default: campaigns/<sweep name>)")
     engine = p.add_mutually_exclusive_group()
     engine.add_argument("--workers", type=int, default=None, metavar="K",
-                        help="worker processes of the local cluster (default: the core count)")
+                        help="worker processes of the local cluster (default: the cores this process may run on)")
     engine.add_argument("--scheduler", default=None, metavar="ADDRESS", help="an existing Dask scheduler, e.g. tcp://host:8786")
     p.add_argument("--resume", action="store_true", help="run only the cases the campaign folder does not have yet")
     p.add_argument("--keep-tables", action="store_true", help="keep every case's results.csv")

@@ -359,6 +359,8 @@ def test_the_trace_of_a_parallel_run_follows_the_hand_shake(tmp_path, monkeypatc
         assert_allclose(p["master"] + p["wait"] + p["serial"], p["step"], rtol=1e-12)
         assert min(p.values()) >= 0.0
         assert p["m_sims"] < p["master"] and p["w_sims"] < p["worker"]
+    for k, p in parts.items():  # only the master's stepping of its simulators holds the leader's doStep
+        assert leader[k] <= p["m_sims"]
     assert_no_workers_left()
 
 
@@ -417,21 +419,24 @@ def test_the_master_completes_the_observations_while_the_worker_steps(tmp_path, 
 
 def test_bench_step_parts_from_known_time_stamps():
     """bench_step's parts, kinds and medians of hand-made traces (a step of 1.2 s, the worker waking at
-    0.05 s and answering at 0.9 s, the master's last read ahead at 0.8 s and the answer in at 1.0 s)."""
+    0.05 s and answering at 0.9 s, the master's last read ahead at 0.8 s and the answer in at 1.0 s; the
+    master's simulators stepping from 0.35 to 0.55 s and the worker's from 0.5 to 0.8 s, each the only
+    gap of its length between two points of its process)."""
     from bench_step import agent_step_costs, kind_of, master_work, step_parts, summarize
 
     def master(k):
         start = 1.2 * k
-        return [(k, -1, start), *[(k, p, start + 0.1 * (p + 1)) for p in range(8)], (k, -2, start + 1.0)]
+        points = [0.1, 0.2, 0.3, 0.35, 0.55, 0.6, 0.7, 0.8]
+        return [(k, -1, start), *[(k, p, start + at) for p, at in enumerate(points)], (k, -2, start + 1.0)]
 
     def worker(k):
         start = 1.2 * k
-        return [(k, -1, start + 0.05), *[(k, p, start + 0.1 + 0.2 * p) for p in range(5)]]
+        return [(k, -1, start + 0.05), *[(k, p, start + at) for p, at in enumerate([0.1, 0.3, 0.5, 0.8, 0.9])]]
 
     parts = step_parts([e for k in range(4) for e in master(k)], [e for k in range(4) for e in worker(k)])
     assert sorted(parts) == [0, 1, 2]
     expected = {"step": 1.2, "worker": 0.85, "master": 0.8, "observers": 0.1, "wait": 0.2, "serial": 0.2,
-                "wake": 0.05, "answer": 0.1, "m_sims": 0.1, "w_sims": 0.2}
+                "wake": 0.05, "answer": 0.1, "m_sims": 0.2, "w_sims": 0.3}
     for p in parts.values():
         assert p.keys() == expected.keys()
         assert_allclose([p[n] for n in expected], list(expected.values()), rtol=1e-12, atol=1e-12)
@@ -448,11 +453,13 @@ def test_bench_step_parts_from_known_time_stamps():
     assert_allclose(list(agent_step_costs(parts, 10, 3, 16, 7).values()), [0.85e6 / 9, 0.7e6 / 7], rtol=1e-12)
     with pytest.raises(SystemExit, match="no step without an output row"):
         agent_step_costs(parts, 1, 3, 16, 7)  # a row every step
-    # the master's own work: an agent steps in 0.2 s / 9 in the worker and (0.1 - 0.03) s / 7 in the master;
-    # their parts are 0.85 / (0.2 / 9) = 38.25 and 0.8 / 0.01 = 80 agent steps, of which 9 and 7 are agents'
-    assert_allclose(master_work(parts, 10, 3, 16, 7, 0.03), (80 - 7) - (38.25 - 9), rtol=1e-12)
+    # the master's own work: an agent steps in 0.3 s / 9 in the worker and (0.2 - 0.06) s / 7 = 0.02 s in the
+    # master; their parts are 0.85 / (0.3 / 9) = 25.5 and 0.8 / 0.02 = 40 agent steps, 9 and 7 of them agents'
+    assert_allclose(master_work(parts, 10, 3, 16, 7, 0.06), (40 - 7) - (25.5 - 9), rtol=1e-12)
+    with pytest.raises(SystemExit, match="an agent's step came out at -0.0 us in the master"):
+        master_work(parts, 10, 3, 16, 7, 0.2 + 1e-9)  # the leader's doStep as long as the master's stepping
     with pytest.raises(SystemExit, match="no step without an output row"):
-        master_work(parts, 1, 3, 16, 7, 0.03)
+        master_work(parts, 1, 3, 16, 7, 0.06)
 
 
 @pytest.mark.parametrize("worker, master, expected", [
@@ -537,13 +544,31 @@ def test_processes_poll_between_the_steps_only_when_each_has_a_core(monkeypatch,
     assert execution.spin == (SPIN_TIMEOUT if spins else 0.0)
 
 
-def test_the_cores_available_are_the_affinity_mask_s_where_there_is_one(monkeypatch):
-    """taskset or a container's cpuset limits a process to some of the machine's cores: those count."""
+@pytest.mark.parametrize("cpu_max, affinity, cores", [
+    (None, {3}, 1),  # taskset or a container's cpuset: the cores it leaves
+    (None, None, 8),  # no affinity mask (macOS, Windows): the machine's
+    ("max 100000\n", {0, 1, 2, 3}, 4),  # a cgroup without a CPU limit
+    ("150000 100000\n", {0, 1, 2, 3}, 2),  # docker --cpus=1.5: rounded up
+    ("50000 100000\n", None, 1),
+    ("800000 100000\n", {0, 1}, 2),  # a limit above the mask's cores: the mask's
+    ("garbage\n", {0, 1}, 2),  # unreadable: as counted
+    ("100000 0\n", {0, 1}, 2),
+])
+def test_the_cores_available_are_the_affinity_mask_s_within_the_cgroup_s_cpu_limit(monkeypatch, tmp_path, cpu_max,
+                                                                                    affinity, cores):
+    """execution.available_cores: the cores this process may run on (D53)."""
+    from orchestrator.master import execution
+
     monkeypatch.setattr(os, "cpu_count", lambda: 8)
-    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {3}, raising=False)
-    assert parallel.available_cores() == 1
-    monkeypatch.delattr(os, "sched_getaffinity")  # as on macOS and Windows
-    assert parallel.available_cores() == 8
+    if affinity is None:
+        monkeypatch.delattr(os, "sched_getaffinity", raising=False)
+    else:
+        monkeypatch.setattr(os, "sched_getaffinity", lambda pid: affinity, raising=False)
+    path = tmp_path / "cpu.max"
+    if cpu_max is not None:
+        path.write_text(cpu_max)
+    monkeypatch.setattr(execution, "CPU_MAX", path)  # (absent: no cgroup v2 limit)
+    assert parallel.available_cores() == cores
 
 
 def test_a_failing_plant_in_a_worker_ends_with_exit_1_and_the_same_partial_table(tmp_path, capsys):
@@ -1129,7 +1154,8 @@ def test_the_formation_assigns_agents_in_contiguous_blocks(agents, workers, mast
                                              for k in (2, 3, 4) if k <= n])
 def test_the_master_s_share_balances_its_own_work_against_a_worker_s(agents, workers):
     """The share is the whole number of agents that brings the master's step, its agents plus its own work
-    (MASTER_WORK, in agent steps), closest to a worker's (its agents), found here by trying every one."""
+    less a worker's (MASTER_WORK, in agent steps), closest to a worker's (its agents), found here by trying
+    every one."""
     extra = MASTER_WORK[0] + MASTER_WORK[1] * agents
     candidates = range(1, agents - (workers - 1) + 1)
     best = min(candidates, key=lambda m: (abs(m + extra - (agents - m) / (workers - 1)), m))

@@ -18,6 +18,7 @@ says how far the run got. Leaving the ``with`` block frees every instance.
 from __future__ import annotations
 
 import gc
+import math
 import os
 import time as wallclock
 from collections.abc import Callable
@@ -83,15 +84,27 @@ def temporary_environment(values: dict[str, str]):
                 os.environ[key] = value
 
 
+#: cgroup v2's CPU limit of this process's group (``quota period`` in us, or ``max period``), as a container
+#: runtime sets it (``docker --cpus``)
+CPU_MAX = Path("/sys/fs/cgroup/cpu.max")
+
+
 def available_cores() -> int:
     """The cores this process may run on: its affinity mask where the platform has one (``taskset``, a
-    container's cpuset), else the machine's. Pinned to one core of two, two processes that poll for
-    each other took 2.7-3.0 times one process's stepping, against 1.3 times blocking at once
-    (docs/deviations.md D53)."""
+    container's cpuset), else the machine's, and no more than a cgroup v2 CPU limit allows
+    (:data:`CPU_MAX`, rounded up). Pinned to one core of two, two processes that poll for each other
+    took 2.7-3.0 times one process's stepping, against 1.3 times blocking at once (docs/deviations.md D53)."""
     try:
-        return len(os.sched_getaffinity(0))
+        cores = len(os.sched_getaffinity(0))
     except AttributeError:  # (macOS, Windows)
-        return os.cpu_count() or 1
+        cores = os.cpu_count() or 1
+    try:
+        quota, period = CPU_MAX.read_text().split()[:2]
+        if quota != "max":
+            cores = min(cores, max(1, math.ceil(int(quota) / int(period))))
+    except (OSError, ValueError, ZeroDivisionError):  # no cgroup v2 limit readable here: the cores as counted
+        pass
+    return cores
 
 
 @contextmanager

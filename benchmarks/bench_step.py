@@ -34,7 +34,8 @@ formation's own, ``simulation.master_agents``) can only follow a whole agent at 
 ``{"runs": [{"agents": N, "master_agents": M, "one_process_step_us": .., "two_process_step_mean_us": ..,
 "parts_us": {part: median}, "by_kind_us": {kind: {part: median}}, "agent_step_us": {"worker": ..,
 "master": ..}, "balanced_master_agents": .., "leader_step_us": .., "master_work_agent_steps": ..,
-"master_work_model": ..}, ...]}``: the share that the run's normal steps would balance best
+"master_work_model": .., "rings": {"late_steps": .., "latency_ms": ..}, "stalls": {"steps": ..,
+"excess_ms": ..}}, ...]}`` (the last two: :func:`summarize`): the share that the run's normal steps would balance best
 (:func:`balanced_share`; a VM whose vCPUs change speed gives another one next run), the leader's doStep
 (timed in the master, :func:`timed_steps`), and the master's own work less the worker's in agent steps,
 each process's counted in its own agents' steps so that the vCPUs' speeds cancel (:func:`master_work`),
@@ -69,6 +70,8 @@ RUNG, OBSERVED, READ_AHEAD, PUBLISHED = 0, 1, parallel.MASTER_POINTS - 1, parall
 MASTER_STEPS, WORKER_STEPS = (3, 4), (2, 3)
 PARTS = ("step", "worker", "master", "observers", "wait", "serial", "wake", "answer", "m_sims", "w_sims")
 LEADER = "leader"  # the simulator the master steps besides its agents (timed apart, master_work)
+#: s: a ring answered later than this was blocked for in the kernel, not polled for (D53)
+LATE_RING = 1e-4
 
 
 def step_parts(master: list, worker: list) -> dict[int, dict[str, float]]:
@@ -107,7 +110,9 @@ def kind_of(k: int, every: int) -> str:
 
 def summarize(parts: dict[int, dict[str, float]], every: int, last: int) -> dict:
     """Medians (us) of each part over steps 1 .. ``last - 1``, for all of them and by :func:`kind_of`,
-    and the mean step (us)."""
+    the mean step (us), and what made steps late: ``rings`` (the steps with a ring answered more than
+    :data:`LATE_RING` late, and both rings' latencies summed over the steps, ms) and ``stalls`` (the
+    steps longer than twice the median step, and their time beyond the median, ms)."""
     steps = {k: p for k, p in parts.items() if 0 < k < last}
     if not steps:
         raise SystemExit("bench_step: the traces cover no whole step (is the run too short?)")
@@ -118,8 +123,13 @@ def summarize(parts: dict[int, dict[str, float]], every: int, last: int) -> dict
     kinds: dict[str, list[int]] = {}
     for k in steps:
         kinds.setdefault(kind_of(k, every), []).append(k)
+    median_step = statistics.median(p["step"] for p in steps.values())
+    stalled = [p["step"] - median_step for p in steps.values() if p["step"] > 2 * median_step]
     return {"parts_us": medians(list(steps)), "by_kind_us": {kind: medians(ks) for kind, ks in sorted(kinds.items())},
-            "two_process_step_mean_us": 1e6 * statistics.mean(p["step"] for p in steps.values())}
+            "two_process_step_mean_us": 1e6 * statistics.mean(p["step"] for p in steps.values()),
+            "rings": {"late_steps": sum(max(p["wake"], p["answer"]) > LATE_RING for p in steps.values()),
+                      "latency_ms": 1e3 * sum(p["wake"] + p["answer"] for p in steps.values())},
+            "stalls": {"steps": len(stalled), "excess_ms": 1e3 * sum(stalled)}}
 
 
 def _other_steps(parts: dict[int, dict[str, float]], every: int, last: int) -> list[dict[str, float]]:
@@ -253,6 +263,10 @@ def main(argv=None) -> int:
                   f"agents), {cost['master']:.0f} us in the master ({m} agents, the leader and its reads included)")
             print(f"  this run's normal steps balance best with the master stepping {run['balanced_master_agents']} "
                   f"agents (--master-agents, simulation.master_agents)")
+            rings, stalls = run["rings"], run["stalls"]
+            print(f"  rings: {rings['late_steps']} steps with one answered over {1e3 * LATE_RING:.1f} ms late, "
+                  f"{rings['latency_ms']:.1f} ms of latency in all; stalls: {stalls['steps']} steps over twice the "
+                  f"median, {stalls['excess_ms']:.1f} ms beyond it")
             print(f"  the master's own work less the worker's: {run['master_work_agent_steps']:.2f} agent steps, each "
                   f"process's in its own (the leader's doStep {run['leader_step_us']:.0f} us); MASTER_WORK gives "
                   f"{run['master_work_model']:.2f}")

@@ -447,6 +447,15 @@ def test_bench_step_parts_from_known_time_stamps():
     assert_allclose(summary["parts_us"]["worker"], 0.85e6, rtol=1e-12)
     assert summary["by_kind_us"].keys() == {"other"}
     assert_allclose(summary["two_process_step_mean_us"], 1.2e6, rtol=1e-12)
+    # both steps' rings late (0.05 and 0.1 s), no step twice the median
+    assert summary["rings"]["late_steps"] == 2 and summary["stalls"] == {"steps": 0, "excess_ms": 0.0}
+    assert_allclose(summary["rings"]["latency_ms"], 2 * (0.05 + 0.1) * 1e3, rtol=1e-12)
+    quick = {k: {**parts[1], "wake": 5e-5, "answer": 2e-4 if k == 3 else 1e-6, "step": 5.0 if k == 4 else 1.0}
+             for k in range(1, 6)}  # steps 1 .. 4 counted: one late answer, one stall of 4 s beyond the median
+    timing = summarize(quick, 10, 5)
+    assert timing["rings"]["late_steps"] == 1 and timing["stalls"]["steps"] == 1
+    assert_allclose([timing["rings"]["latency_ms"], timing["stalls"]["excess_ms"]],
+                    [1e3 * (4 * 5e-5 + 2e-4 + 3e-6), 4e3], rtol=1e-12)
     with pytest.raises(SystemExit, match="cover no whole step"):
         summarize(parts, 10, 1)
     # an agent's step: the worker's 0.85 s over its 9 agents, the master's 0.8 s less 0.1 s of observers over 7

@@ -20,6 +20,7 @@ import traceback
 from pathlib import Path
 
 from .formation.scenario import MAX_CONTROLLER_NODES, ScenarioError
+from .master.execution import available_cores
 from .master.interrupts import catch_interrupts, interrupt_requested
 from .master.osp import OspError
 from .runner import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, InputError
@@ -296,6 +297,10 @@ def cmd_run(args) -> int:
         scenario = _override("--workers", args.workers, scenario.with_workers, "simulation.workers")
     print(f"{scenario.name}: {len(scenario.agents)} AUHs, {scenario.stop_time - scenario.start_time:g} s at "
           f"{scenario.step_size:g} s ({scenario.algorithm})", file=sys.stderr)
+    if scenario.workers > (cores := available_cores()):  # the same numbers, but each process waits for a core (D53)
+        print(f"auh-formation: warning: simulation.workers = {scenario.workers} processes on {cores} "
+              f"core{'s' if cores > 1 else ''}: they step in lockstep and wait for each other's core; "
+              f"workers = {cores} is likely faster here (the results are the same)", file=sys.stderr)
     result = run_scenario(scenario, args.out, progress=Progress(scenario.start_time, scenario.stop_time),
                           log=lambda text: print(text, file=sys.stderr), overwrite=args.overwrite)
     if not args.no_plots and not (result.outcome.interrupted or interrupt_requested()):

@@ -1251,6 +1251,23 @@ def test_a_workers_override_checks_master_agents_again(tmp_path, capsys):
     assert not (tmp_path / "x").exists()
 
 
+@pytest.mark.parametrize("cores, warned", [(1, True), (2, False)])
+def test_more_processes_than_cores_is_warned_of_and_runs_the_same(tmp_path, capsys, monkeypatch, cores, warned):
+    """workers = 2 on one core: the command says that the processes wait for each other's core, and runs."""
+    import orchestrator.cli
+
+    monkeypatch.setattr(orchestrator.cli, "available_cores", lambda: cores)
+    path = tmp_path / "s.toml"
+    path.write_text(tomlw.dumps(ring(2, 2, stop_time=0.02).raw))
+    code = main(["run", str(path), "--out", str(tmp_path / "x")])
+    err = capsys.readouterr().err
+    warning = ("auh-formation: warning: simulation.workers = 2 processes on 1 core: they step in lockstep and wait "
+               "for each other's core; workers = 1 is likely faster here (the results are the same)")
+    assert code == 0 and (warning in err) == warned and ("warning" in err) == warned
+    assert (tmp_path / "x" / "results.csv").exists()
+    assert_no_workers_left()
+
+
 @pytest.mark.parametrize("flag, message", [
     ("0", "--workers 0: must be a whole number from 1 to the number of agents (2), got 0 (it replaces simulation.workers)"),
     ("3", "--workers 3: must be a whole number from 1 to the number of agents (2), got 3 (it replaces simulation.workers)"),

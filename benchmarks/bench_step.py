@@ -58,7 +58,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from bench_scale import ring_scenario, stepping_time  # noqa: E402
-from orchestrator.formation.structure import MASTER_WORK, master_share  # noqa: E402
+from orchestrator.formation.structure import master_share, master_work as master_work_model  # noqa: E402
 from orchestrator.master import parallel  # noqa: E402
 from orchestrator.master.slave import Slave  # noqa: E402
 
@@ -225,12 +225,13 @@ def measure(agents: int, stop_time: float, master_agents: int | None = None) -> 
     summary = summarize(parts, every, steps - 1)
     costs = agent_step_costs(parts, every, steps - 1, agents, share)
     other = summary["by_kind_us"]["other"]
+    leader_step = statistics.median(leader)
     return {"agents": agents, "master_agents": share, "steps": steps, "one_process_step_us": 1e6 * one_wall / steps,
             **summary, "agent_step_us": costs,
             "balanced_master_agents": balanced_share(other["worker"], other["master"], costs, agents, share),
-            "leader_step_us": 1e6 * statistics.median(leader),
-            "master_work_agent_steps": master_work(parts, every, steps - 1, agents, share, statistics.median(leader)),
-            "master_work_model": MASTER_WORK[0] + MASTER_WORK[1] * agents}
+            "leader_step_us": 1e6 * leader_step,
+            "master_work_agent_steps": master_work(parts, every, steps - 1, agents, share, leader_step),
+            "master_work_model": master_work_model(agents)}
 
 
 def main(argv=None) -> int:

@@ -109,6 +109,11 @@ def weight_ports(nodes: int) -> tuple[list[str], list[str]]:
 MASTER_WORK = (0.25, 0.016)
 
 
+def master_work(agents: int) -> float:
+    """``e`` of :data:`MASTER_WORK` for ``agents`` agents, in agent steps."""
+    return MASTER_WORK[0] + MASTER_WORK[1] * agents
+
+
 def master_share(agents: int, workers: int) -> int:
     """How many of ``agents`` the master of ``workers`` processes steps itself, so that it finishes its
     share of a step when the workers finish theirs: ``m`` with ``m + e = (agents - m) / (workers - 1)``,
@@ -116,8 +121,7 @@ def master_share(agents: int, workers: int) -> int:
     1 to ``agents - (workers - 1)`` (every worker steps one agent at least). One process steps them all."""
     if workers == 1:
         return agents
-    extra = MASTER_WORK[0] + MASTER_WORK[1] * agents
-    share = math.floor((agents - (workers - 1) * extra) / workers + 0.5)
+    share = math.floor((agents - (workers - 1) * master_work(agents)) / workers + 0.5)
     return min(max(share, 1), agents - (workers - 1))
 
 

@@ -1,0 +1,97 @@
+"""benchmarks/bench_breakdown.py: its arithmetic on hand-made totals, and its timings of a real run."""
+
+import sys
+from pathlib import Path
+
+import pytest
+from numpy.testing import assert_allclose
+
+from conftest import ROOT
+
+sys.path.insert(0, str(ROOT / "benchmarks"))
+import bench_breakdown as bd  # noqa: E402
+
+
+def test_split_leaves_the_rest_of_the_wall_time_to_the_loop():
+    """Over 10 steps: the doSteps lie inside step 2 (its remainder is the transfers), the maths inside the
+    doSteps; ``loop`` is the wall time less the top-level pieces."""
+    totals = {"controllers": 4e-3, "plants": 2e-3, "leader": 1e-3, "controller_maths": 3e-3, "plant_maths": 1.5e-3,
+              "step_simulators": 8e-3, "exchange": 1e-3, "recorder": 0.5e-3, "tracking_monitor": 0.2e-3}
+    us = bd.split(totals, wall=11e-3, steps=10, pieces=bd.COSIM)
+    assert list(us) == list(bd.COSIM)
+    assert_allclose(us["transfers"], 100.0)  # (8 - 4 - 2 - 1) ms / 10
+    assert_allclose(us["communication_monitor"], 0.0)  # not timed in this run
+    assert_allclose(us["loop"], 1100.0 - 800.0 - 100.0 - 50.0 - 20.0)
+    direct = bd.split({"controller_maths": 3e-3, "plant_maths": 1e-3, "exchange": 0.5e-3}, 5e-3, 10, bd.DIRECT)
+    assert_allclose([direct[k] for k in bd.DIRECT], [300.0, 100.0, 50.0, 50.0])
+
+
+@pytest.mark.parametrize("cosim_wall, direct_wall", [(11e-3, 5e-3), (6e-3, 7e-3)])
+def test_the_extra_cost_adds_up_to_the_difference_of_the_totals(cosim_wall, direct_wall):
+    totals = {"controllers": 4e-3, "plants": 2e-3, "leader": 1e-3, "controller_maths": 3e-3, "plant_maths": 1.5e-3,
+              "step_simulators": 8e-3, "exchange": 1e-3, "recorder": 0.5e-3, "tracking_monitor": 0.2e-3,
+              "communication_monitor": 0.1e-3}
+    cosim = bd.split(totals, cosim_wall, 10, bd.COSIM)
+    direct = bd.split({"controller_maths": 2.5e-3, "plant_maths": 1e-3, "exchange": 0.5e-3}, direct_wall, 10, bd.DIRECT)
+    extra = bd.extra_cost(cosim, direct)
+    assert_allclose(sum(extra.values()), (cosim_wall - direct_wall) / 10 * 1e6)
+    assert_allclose([extra["fmus"], extra["maths"], extra["observers"]], [250.0, 100.0, 80.0])
+
+
+def test_timed_accumulates_by_key_and_restores_the_method():
+    class Thing:
+        def __init__(self, name):
+            self.name = name
+
+        def work(self, x):
+            return 2 * x
+
+    original, totals = Thing.work, {}
+    with bd.timed(Thing, "work", totals, lambda thing: thing.name):
+        assert [Thing("a").work(1), Thing("b").work(2), Thing("a").work(3)] == [2, 4, 6]
+    assert Thing.work is original
+    assert sorted(totals) == ["a", "b"] and all(v > 0 for v in totals.values())
+
+
+def test_a_real_run_is_timed_piece_by_piece(tmp_path):
+    """A 0.3-s paper run in this process: every piece is timed (the maths inside the FMUs too, through
+    their own copies of the package), the pieces sit inside one another as :func:`bench_breakdown.split`
+    assumes, and they add up to the stepping loop's time."""
+    case = bd.scenario("adaptive", 0.3, None)
+    bd.run_scenario(case, tmp_path / "first")  # loads the FMUs' copies of the maths
+    totals: dict = {}
+    with bd.instrumented(totals, direct=False):
+        result = bd.run_scenario(case, tmp_path / "timed")
+    assert result.complete
+    assert set(totals) == {*bd.ROLES, *bd.MATHS, "step_simulators", "exchange", *bd.OBSERVERS}
+    assert totals["controller_maths"] < totals["controllers"] and totals["plant_maths"] < totals["plants"]
+    assert sum(totals[r] for r in bd.ROLES) < totals["step_simulators"]
+    us = bd.split(totals, result.outcome.wall_time, result.outcome.steps, bd.COSIM)
+    assert min(us.values()) > 0, us
+    assert_allclose(sum(us[k] for k in bd.COSIM if k not in bd.MATHS),
+                    result.outcome.wall_time / result.outcome.steps * 1e6)
+    direct_totals: dict = {}
+    with bd.instrumented(direct_totals, direct=True):
+        direct = bd.run_direct(case)
+    assert set(direct_totals) == {*bd.MATHS, "exchange"}
+    assert min(bd.split(direct_totals, direct.wall_time, direct.steps, bd.DIRECT).values()) > 0
+
+
+def test_the_summary_takes_its_pieces_from_the_median_repeat():
+    """Three repeats of different speeds: the step times are medians, the pieces those of the repeat whose
+    timed step is the median, and its extra cost adds up to that repeat's timed less direct step."""
+    def repeat(scale):
+        totals = {"controllers": 4e-3, "plants": 2e-3, "leader": 1e-3, "controller_maths": 3e-3,
+                  "plant_maths": 1.5e-3, "step_simulators": 8e-3, "exchange": 1e-3, "recorder": 0.5e-3,
+                  "tracking_monitor": 0.2e-3, "communication_monitor": 0.1e-3}
+        direct = {"controller_maths": 2.5e-3, "plant_maths": 1e-3, "exchange": 0.5e-3}
+        return {"steps": 10, "cosim_step_us": 1000.0 * scale, "instrumented_step_us": 1100.0 * scale,
+                "direct_step_us": 500.0 * scale,
+                "cosim_us": bd.split({k: v * scale for k, v in totals.items()}, 11e-3 * scale, 10, bd.COSIM),
+                "direct_us": bd.split({k: v * scale for k, v in direct.items()}, 5e-3 * scale, 10, bd.DIRECT)}
+
+    out = bd.summarize([repeat(1.0), repeat(3.0), repeat(2.0)], "adaptive")
+    assert_allclose([out["cosim_step_us"], out["instrumented_step_us"], out["overhead"]], [2000.0, 2200.0, 2.0])
+    assert out["pieces_of"] == {"instrumented_step_us": 2200.0, "direct_step_us": 1000.0}
+    assert_allclose(out["cosim_us"]["controllers"], 800.0)
+    assert_allclose(sum(out["extra_us"].values()), 2200.0 - 1000.0)

@@ -246,7 +246,7 @@ def test_neighbour_sums_into_their_own_input_are_right():
 
 def test_neighbour_sums_cost_the_edges_not_the_square():
     """The product visits each edge once: a sparse matrix of the graph, not N x N (the dense product
-    of a 256-AUH ring took 4.1 ms against 0.27 ms, docs/benchmarks.md)."""
+    of a 256-AUH ring took 4.1 ms against 0.27 ms, docs/benchmarks-log.md)."""
     sums = NeighbourSums(_graph("ring", 256, None))
     assert sums.matrix.nnz == 512 and sums.matrix.format == "csr"
 

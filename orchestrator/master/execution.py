@@ -114,7 +114,7 @@ def collection_paused():
     Initialization creates many objects that live as long as the run: an instance registers its
     variables as Python objects (a 200-node controller 2,633), and the collector's passes over
     everything alive grow with each instance. At N = 256 they took 1.3 s of a 7.4-s start, at N = 64
-    six full passes 0.56 s (docs/benchmarks.md, tenth pass). See also :meth:`ExecutionBase._initializing`.
+    six full passes 0.56 s (docs/benchmarks-log.md, tenth pass). See also :meth:`ExecutionBase._initializing`.
     """
     enabled = gc.isenabled()
     gc.disable()

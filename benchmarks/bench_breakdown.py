@@ -44,6 +44,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
+from bench_args import completed, count, seconds, stop  # noqa: E402
 from bench_paper import scenario  # noqa: E402
 from orchestrator.formation.direct import run_direct  # noqa: E402
 from orchestrator.formation.monitor import TrackingMonitor  # noqa: E402
@@ -156,15 +157,14 @@ def one_repeat(mode: str, stop_time: float, experience_dir, work: Path, r: int) 
     with instrumented(totals, direct=False):
         timed_run = run_scenario(scenario(mode, stop_time, experience_dir), work / f"timed-{r}")
     for result in (timed_run, plain):
-        if not result.complete:
-            raise SystemExit(f"bench_breakdown: the {mode} run failed: {result.summary['error']}")
+        completed(result, f"the {mode} run")
     direct_totals: dict = {}
     with instrumented(direct_totals, direct=True):
         direct = run_direct(scenario(mode, stop_time, experience_dir))
     steps = timed_run.outcome.steps
     if not all(direct_totals.get(k) for k in MATHS) or not all(totals.get(k) for k in MATHS):
-        raise SystemExit("bench_breakdown: the FMUs did not call this process's maths classes (a host "
-                         "with its own copy of auh_formation?); the maths cannot be timed inside them")
+        stop("the FMUs did not call this process's maths classes (a host with its own copy of "
+             "auh_formation?); the maths cannot be timed inside them")
     return {
         "steps": steps,
         "cosim_step_us": plain.outcome.wall_time / steps * 1e6,
@@ -211,12 +211,10 @@ def report(m: dict) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--mode", choices=("adaptive", "experience", "as_shipped"), default="adaptive")
-    parser.add_argument("--stop-time", type=float, default=20.0, help="simulated s per run (default 20)")
-    parser.add_argument("--repeat", type=int, default=3, help="repeats; medians reported (default 3)")
+    parser.add_argument("--stop-time", type=seconds, default=20.0, help="simulated s per run (default 20)")
+    parser.add_argument("--repeat", type=count(), default=3, help="repeats; medians reported (default 3)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     args = parser.parse_args()
-    if args.repeat < 1 or not args.stop_time > 0:
-        parser.error("--repeat must be at least 1 and --stop-time positive")
     with tempfile.TemporaryDirectory(prefix="auh_breakdown_") as tmp, \
             contextlib.redirect_stdout(sys.stderr if args.json else sys.stdout):
         work = Path(tmp)

@@ -43,7 +43,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
 
+from bench_args import completed, count, seconds, stop  # noqa: E402
 from orchestrator.campaigns.campaign import run_campaign  # noqa: E402
 from orchestrator.runner import run_scenario  # noqa: E402
 from orchestrator.formation.scenario import load_scenario, with_overrides  # noqa: E402
@@ -75,8 +77,7 @@ def sequential(cases: int, stop_time: float, work: Path) -> float:
     scenarios = [case_scenario(g, stop_time) for g in gammas(cases)]
     wall0 = time.perf_counter()
     for i, scenario in enumerate(scenarios):
-        result = run_scenario(scenario, out_dir=work / f"s{i}")
-        assert result.complete, result.summary["error"]
+        completed(run_scenario(scenario, out_dir=work / f"s{i}"), f"case {i}")
     return time.perf_counter() - wall0
 
 
@@ -94,7 +95,8 @@ def pool(cases: int, workers: int, stop_time: float, work: Path) -> float:
     with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as executor:
         done = list(executor.map(_run_one, gammas(cases), [stop_time] * cases,
                                  [work / f"p{i}" for i in range(cases)]))
-    assert all(done)
+    if not all(done):
+        stop(f"the plain pool's cases {[i for i, ok in enumerate(done) if not ok]} did not complete (their folders: {work})")
     return time.perf_counter() - wall0
 
 
@@ -106,7 +108,8 @@ def campaign(cases: int, workers: int, stop_time: float, work: Path) -> tuple[fl
     child = subprocess.run([sys.executable, __file__, "--one-campaign", str(write_sweep(work, cases, stop_time)),
                             str(work / "campaign"), str(workers)],
                            capture_output=True, text=True)
-    assert child.returncode == 0, child.stderr[-2000:]
+    if child.returncode != 0:
+        stop(f"the campaign's process failed (exit code {child.returncode}):\n{child.stderr[-2000:]}")
     total, inner = json.loads(child.stdout.strip().splitlines()[-1])
     return total, inner
 
@@ -118,7 +121,9 @@ def one_campaign(sweep: Path, out: Path, workers: int) -> None:
     result = run_campaign(sweep, out, workers=workers, plots=False,
                           log=lambda text: marks.append((time.perf_counter(), text)))
     total = time.perf_counter() - wall0
-    assert all(r["status"] == "ok" for r in result.rows), [r["error"] for r in result.rows]
+    failed = [(r["id"], r["error"]) for r in result.rows if r["status"] != "ok"]
+    if failed:
+        stop(f"campaign cases failed: {failed}")
     first = next(t for t, text in marks if text.startswith("dashboard:"))  # just before the first submission
     print(json.dumps([total, total - (first - wall0)]))
 
@@ -128,7 +133,8 @@ def case_text(gamma: float, stop_time: float) -> str:
     text = TWO_AUH.read_text()
     for old, new in (("stop_time = 30.0\n", f"stop_time = {stop_time!r}\n"),
                      ("[controller.parameters]\n", f"[controller.parameters]\nGamma = {gamma!r}\n")):
-        assert text.count(old) == 1, old
+        if text.count(old) != 1:
+            stop(f"{TWO_AUH.name} no longer has exactly one {old.strip()!r} line, which the cases replace")
         text = text.replace(old, new)
     return text
 
@@ -136,7 +142,8 @@ def case_text(gamma: float, stop_time: float) -> str:
 def _command(*args: str) -> float:
     wall0 = time.perf_counter()
     done = subprocess.run([str(Path(sys.executable).with_name("auh-formation")), *args], capture_output=True, text=True)
-    assert done.returncode == 0, done.stderr[-2000:]
+    if done.returncode != 0:
+        stop(f"'auh-formation {' '.join(args)}' failed (exit code {done.returncode}):\n{done.stderr[-2000:]}")
     return time.perf_counter() - wall0
 
 
@@ -155,13 +162,13 @@ def main() -> None:
     if sys.argv[1:2] == ["--one-campaign"]:
         return one_campaign(Path(sys.argv[2]), Path(sys.argv[3]), int(sys.argv[4]))
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--repeat", type=int, default=3)
-    parser.add_argument("--cases", type=int, default=8)
-    parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--stop-time", type=float, default=30.0)
+    parser.add_argument("--repeat", type=count(), default=3, help="repeats; medians reported (default 3)")
+    parser.add_argument("--cases", type=count(), default=8, help="cases of two_auh, each another Gamma (default 8)")
+    parser.add_argument("--workers", type=count(), default=2, help="the campaign's workers (default 2)")
+    parser.add_argument("--stop-time", type=seconds, default=30.0, help="simulated s per case (default 30)")
     parser.add_argument("--commands", action="store_true",
                         help="also time both sides as commands: N 'auh-formation run' against one 'auh-formation sweep'")
-    parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--json", type=Path, default=None, metavar="FILE", help="also write the results to FILE")
     args = parser.parse_args()
     seq, total, inner, plain, cmd_runs, cmd_sweep = [], [], [], [], [], []
     with tempfile.TemporaryDirectory(prefix="bench_campaign_") as tmp:

@@ -25,6 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
+from bench_args import completed, stop  # noqa: E402
 from bench_paper import arguments  # noqa: E402
 
 from orchestrator.master.functions import AdjacencySum  # noqa: E402
@@ -55,13 +56,13 @@ def measure(path: Path, repeat: int, stop_time: float, work: Path) -> dict:
     try:
         for r in range(repeat):
             Counted.reads = Counted.writes = 0
-            result = run_scenario(path, work / f"{path.stem}-{r}", stop_time=stop_time)
-            assert result.complete, result.summary["error"]
+            result = completed(run_scenario(path, work / f"{path.stem}-{r}", stop_time=stop_time), f"{path.name}")
             walls.append(result.summary["wall_time"])
             counts.append((Counted.reads, Counted.writes))
     finally:
         structure.AdjacencySum = original
-    assert len(set(counts)) == 1, counts  # deterministic: the same transfers every run
+    if len(set(counts)) != 1:  # deterministic: the same transfers every run
+        stop(f"{path.name}: the runs moved different numbers of weights (reads, writes): {counts}")
     reads, writes = counts[0]
     values = 1200
     network = result.summary["network"]

@@ -22,7 +22,9 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
 
+from bench_args import count  # noqa: E402
 from auh_formation.broadcast import TriggerParameters, broadcast_due  # noqa: E402
 from orchestrator.formation.network import Channel, Link, NetworkSpec  # noqa: E402
 
@@ -41,8 +43,8 @@ def per_call_us(fn, calls: int, repeat: int) -> float:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeat", type=int, default=7)
-    ap.add_argument("--calls", type=int, default=2000)
+    ap.add_argument("--repeat", type=count(), default=7, help="timed batches; medians reported (default 7)")
+    ap.add_argument("--calls", type=count(), default=2000, help="calls per batch (default 2000)")
     args = ap.parse_args(argv)
     rng = np.random.default_rng(0)
     W = rng.normal(size=(4, 1200))

@@ -32,10 +32,12 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from orchestrator.formation.direct import run_direct  # noqa: E402
 from orchestrator.runner import run_scenario  # noqa: E402
 from orchestrator.formation.scenario import parse_scenario  # noqa: E402
+from bench_args import completed, count, seconds  # noqa: E402
 
 PAPER = ROOT / "scenarios" / "paper_lozenge.toml"
 
@@ -53,8 +55,7 @@ def scenario(mode: str, stop_time: float, experience_dir: Path | None):
 def measure(mode: str, repeat: int, stop_time: float, experience_dir, work: Path) -> dict:
     cosim, direct, errors = [], [], []
     for r in range(repeat):
-        result = run_scenario(scenario(mode, stop_time, experience_dir), work / f"{mode}-{r}")
-        assert result.complete, result.summary["error"]
+        result = completed(run_scenario(scenario(mode, stop_time, experience_dir), work / f"{mode}-{r}"), f"the {mode} run")
         cosim.append(result.summary["wall_time"])
         errors.append(max(max(a["max_abs_error_after_tf"]) for a in result.summary["agents"].values()))
         direct.append(run_direct(scenario(mode, stop_time, experience_dir)).wall_time)
@@ -86,8 +87,8 @@ def report(results: dict, repeat: int, stop_time: float) -> None:
 def arguments(doc: str, argv=None) -> argparse.Namespace:
     """``--repeat`` and ``--stop-time`` of the scenario benchmarks (also read by bench_event_exchange)."""
     parser = argparse.ArgumentParser(description=doc.splitlines()[0])
-    parser.add_argument("--repeat", type=int, default=3)
-    parser.add_argument("--stop-time", type=float, default=200.0)
+    parser.add_argument("--repeat", type=count(), default=3, help="runs per mode; medians reported (default 3)")
+    parser.add_argument("--stop-time", type=seconds, default=200.0, help="simulated s per run (default 200)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     return parser.parse_args(argv)
 

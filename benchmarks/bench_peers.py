@@ -23,7 +23,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
 
+from bench_args import completed, count, seconds  # noqa: E402
 from orchestrator.formation.scenario import load_scenario, with_overrides  # noqa: E402
 from orchestrator.outputs.export import export_scenario  # noqa: E402
 from orchestrator.runner import run_scenario, run_system  # noqa: E402
@@ -56,11 +58,10 @@ def measure(name: str, stop: float, repeat: int, work: Path) -> dict:
     steps = scenario.steps
     ours_osp, ours_scenario, libcosim = [], [], []
     for r in range(repeat):
-        result = run_system(osp, work / name / f"osp-{r}", algorithm="jacobi", output_interval=scenario.output_interval)
-        assert result.complete, result.summary["error"]
+        result = completed(run_system(osp, work / name / f"osp-{r}", algorithm="jacobi",
+                                      output_interval=scenario.output_interval), f"{name} from the OSP file")
         ours_osp.append(result.summary["wall_time"])
-        result = run_scenario(scenario, work / name / f"scenario-{r}")
-        assert result.complete, result.summary["error"]
+        result = completed(run_scenario(scenario, work / name / f"scenario-{r}"), f"{name} from the scenario")
         ours_scenario.append(result.summary["wall_time"])
         libcosim.append(libcosim_seconds(osp, steps))
     us = {k: 1e6 * statistics.median(v) / steps for k, v in
@@ -71,9 +72,10 @@ def measure(name: str, stop: float, repeat: int, work: Path) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeat", type=int, default=3)
-    parser.add_argument("--stop-time", type=float, default=30.0)
-    parser.add_argument("--formation-stop-time", type=float, default=2.0)
+    parser.add_argument("--repeat", type=count(), default=3, help="interleaved repeats; medians reported (default 3)")
+    parser.add_argument("--stop-time", type=seconds, default=30.0, help="simulated s of one_pair (default 30)")
+    parser.add_argument("--formation-stop-time", type=seconds, default=2.0,
+                        help="simulated s of the formation (default 2)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="auh_peers_") as tmp:

@@ -27,7 +27,9 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
 
+from bench_args import count, stop  # noqa: E402
 from orchestrator.tooling.build import FMUS, FmuSpec, build_all, build_fmu  # noqa: E402
 from orchestrator.master.slave import BinaryBlock, Slave, unpack  # noqa: E402
 
@@ -99,7 +101,9 @@ def plain_variant(tmp: Path) -> Path:
         "    get_real = Fmi2Slave.get_real  # pythonfmu's per-variable default, for the ratio\n"
         "    set_real = Fmi2Slave.set_real\n",
     )
-    assert stripped != source, "could not restore pythonfmu's default get/set"
+    if stripped == source:
+        stop(f"{spec.script} no longer declares 'class FormationController(PortSlave):'; cannot restore "
+             "pythonfmu's default get/set")
     folder = tmp / "formation_controller"
     folder.mkdir()
     script = "formation_controller_plain_fmu.py"  # a unique module name: both load in this process
@@ -117,7 +121,7 @@ def plain_variant(tmp: Path) -> Path:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeat", type=int, default=2000)
+    parser.add_argument("--repeat", type=count(), default=2000, help="timed calls; medians reported (default 2000)")
     args = parser.parse_args()
     fmus = build_all(log=lambda *a: None)
     names_out = [f"W_hat[{j},{k}]" for j in range(1, 7) for k in range(1, 201)]

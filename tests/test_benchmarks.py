@@ -1,7 +1,9 @@
-"""benchmarks/bench_breakdown.py: its arithmetic on hand-made totals, and its timings of a real run."""
+"""The benchmark scripts: their command lines refuse bad values without a traceback, and
+bench_breakdown.py's arithmetic on hand-made totals and its timings of a real run."""
 
+import argparse
+import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 from numpy.testing import assert_allclose
@@ -10,6 +12,57 @@ from conftest import ROOT
 
 sys.path.insert(0, str(ROOT / "benchmarks"))
 import bench_breakdown as bd  # noqa: E402
+from bench_args import completed, count, seconds  # noqa: E402
+
+
+@pytest.mark.parametrize("parse, text, value", [
+    (count(), "3", 3), (count(0), "0", 0), (seconds, "0.5", 0.5), (seconds, "200", 200.0),
+])
+def test_argument_types_take_good_values(parse, text, value):
+    assert parse(text) == value
+
+
+@pytest.mark.parametrize("parse, text, message", [
+    (count(), "0", "must be at least 1, got 0"), (count(), "-2", "must be at least 1"),
+    (count(), "2.5", "expected a whole number, got '2.5'"), (seconds, "0", "positive, finite"),
+    (seconds, "-1", "positive, finite"), (seconds, "nan", "positive, finite"), (seconds, "inf", "positive, finite"),
+    (seconds, "ten", "expected a time in s, got 'ten'"),
+])
+def test_argument_types_name_what_they_take(parse, text, message):
+    with pytest.raises(argparse.ArgumentTypeError, match=message):
+        parse(text)
+
+
+def test_a_run_that_failed_stops_the_benchmark_with_its_error_and_folder(tmp_path):
+    """A failing plant (a pitch limit of 0.11 deg, reached in the transient): the benchmark stops naming the
+    run, the FMU's error and the folder that keeps what the run computed."""
+    case = bd.scenario("adaptive", 5.0, None)
+    case.plant_parameters["theta_limit"] = 0.002
+    result = bd.run_scenario(case, tmp_path / "failing")
+    assert not result.complete
+    with pytest.raises(SystemExit) as stopped:
+        completed(result, "the adaptive run")
+    message = str(stopped.value.code)
+    assert "the adaptive run did not complete:" in message and result.summary["error"] in message
+    assert str(result.run_dir) in message and (result.run_dir / "results.csv").exists()
+    assert completed(bd.run_scenario(bd.scenario("adaptive", 0.05, None), tmp_path / "fine"), "a run").complete
+
+
+@pytest.mark.parametrize("script, args, option", [
+    ("bench_paper.py", ["--repeat", "0"], "--repeat"),
+    ("bench_event_exchange.py", ["--stop-time", "0"], "--stop-time"),
+    ("bench_peers.py", ["--formation-stop-time", "-1"], "--formation-stop-time"),
+    ("bench_campaign.py", ["--cases", "0"], "--cases"),
+    ("bench_network.py", ["--calls", "0"], "--calls"),
+    ("bench_weight_ports.py", ["--repeat", "x"], "--repeat"),
+    ("bench_breakdown.py", ["--stop-time", "nan"], "--stop-time"),
+])
+def test_a_bad_value_is_a_usage_error_naming_the_option(script, args, option):
+    """Before any run: exit code 2, argparse's message naming the option, no traceback."""
+    done = subprocess.run([sys.executable, str(ROOT / "benchmarks" / script), *args], capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 2, done.stderr
+    assert f"argument {option}:" in done.stderr and "Traceback" not in done.stderr
 
 
 def test_split_leaves_the_rest_of_the_wall_time_to_the_loop():

@@ -45,7 +45,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from bench_args import completed, count, seconds, stop  # noqa: E402
+from bench_args import completed, count, seconds, stop, valid_scenarios  # noqa: E402
 from orchestrator.campaigns.campaign import run_campaign  # noqa: E402
 from orchestrator.runner import run_scenario  # noqa: E402
 from orchestrator.formation.scenario import load_scenario, with_overrides  # noqa: E402
@@ -170,6 +170,7 @@ def main() -> None:
                         help="also time both sides as commands: N 'auh-formation run' against one 'auh-formation sweep'")
     parser.add_argument("--json", type=Path, default=None, metavar="FILE", help="also write the results to FILE")
     args = parser.parse_args()
+    valid_scenarios(parser, lambda: case_scenario(gammas(1)[0], args.stop_time))
     seq, total, inner, plain, cmd_runs, cmd_sweep = [], [], [], [], [], []
     with tempfile.TemporaryDirectory(prefix="bench_campaign_") as tmp:
         run_scenario(with_overrides(load_scenario(TWO_AUH), {"simulation.stop_time": 0.5}), out_dir=Path(tmp) / "warm")

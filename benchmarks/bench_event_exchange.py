@@ -29,6 +29,7 @@ from bench_args import completed, stop  # noqa: E402
 from bench_paper import arguments  # noqa: E402
 
 from orchestrator.master.functions import AdjacencySum  # noqa: E402
+from orchestrator.formation.scenario import load_scenario, with_overrides  # noqa: E402
 from orchestrator.runner import run_scenario  # noqa: E402
 
 SCENARIOS = {"paper": ROOT / "scenarios" / "paper_lozenge.toml",
@@ -75,7 +76,8 @@ def measure(path: Path, repeat: int, stop_time: float, work: Path) -> dict:
 
 
 def main() -> None:
-    args = arguments(__doc__)
+    args = arguments(__doc__, check=lambda a: [with_overrides(load_scenario(path), {"simulation.stop_time": a.stop_time})
+                                               for path in SCENARIOS.values()])
     with tempfile.TemporaryDirectory(prefix="auh_bench_") as tmp:
         results = {name: measure(path, args.repeat, args.stop_time, Path(tmp)) for name, path in SCENARIOS.items()}
     print(f"4 AUHs, {args.stop_time:g} s at 0.01 s, median of {args.repeat} runs (stepping loop only)")

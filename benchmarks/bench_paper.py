@@ -37,7 +37,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from orchestrator.formation.direct import run_direct  # noqa: E402
 from orchestrator.runner import run_scenario  # noqa: E402
 from orchestrator.formation.scenario import parse_scenario  # noqa: E402
-from bench_args import completed, count, seconds  # noqa: E402
+from bench_args import completed, count, seconds, valid_scenarios  # noqa: E402
 
 PAPER = ROOT / "scenarios" / "paper_lozenge.toml"
 
@@ -84,21 +84,27 @@ def report(results: dict, repeat: int, stop_time: float) -> None:
           f"FMI overhead <= 1.5x adaptive ({a['overhead']:.2f}x; paired {a['overhead_paired']:.2f}x)")
 
 
-def arguments(doc: str, argv=None) -> argparse.Namespace:
-    """``--repeat`` and ``--stop-time`` of the scenario benchmarks (also read by bench_event_exchange)."""
+def arguments(doc: str, argv=None, check=None) -> argparse.Namespace:
+    """``--repeat`` and ``--stop-time`` of the scenario benchmarks (also read by bench_event_exchange);
+    ``check(args)`` makes the scenarios they will run, so that an invalid one is a usage error
+    (:func:`bench_args.valid_scenarios`)."""
     parser = argparse.ArgumentParser(description=doc.splitlines()[0])
     parser.add_argument("--repeat", type=count(), default=3, help="runs per mode; medians reported (default 3)")
     parser.add_argument("--stop-time", type=seconds, default=200.0, help="simulated s per run (default 200)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
-    return parser.parse_args(argv)
+    args = parser.parse_args(argv)
+    if check is not None:
+        valid_scenarios(parser, lambda: check(args))
+    return args
 
 
 def main() -> None:
-    args = arguments(__doc__)
+    args = arguments(__doc__, check=lambda a: scenario("adaptive", a.stop_time, None))
     with tempfile.TemporaryDirectory(prefix="auh_bench_") as tmp, \
             contextlib.redirect_stdout(sys.stderr if args.json else sys.stdout):
         work = Path(tmp)
-        learn = run_scenario(scenario("as_shipped", max(args.stop_time, 90.0), None), work / "learn")
+        learn = completed(run_scenario(scenario("as_shipped", max(args.stop_time, 90.0), None), work / "learn"),
+                          "the learning run")
         experience_dir = learn.run_dir / "experience"
         results = {mode: measure(mode, args.repeat, args.stop_time, experience_dir, work)
                    for mode in ("adaptive", "experience", "as_shipped")}

@@ -25,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from bench_args import completed, count, seconds  # noqa: E402
+from bench_args import completed, count, seconds, valid_scenarios  # noqa: E402
 from orchestrator.formation.scenario import load_scenario, with_overrides  # noqa: E402
 from orchestrator.outputs.export import export_scenario  # noqa: E402
 from orchestrator.runner import run_scenario, run_system  # noqa: E402
@@ -49,10 +49,14 @@ def libcosim_seconds(osp: Path, steps: int) -> float:
     return time.perf_counter() - wall0
 
 
-def measure(name: str, stop: float, repeat: int, work: Path) -> dict:
+def system_scenario(name: str, stop: float):
+    """The scenario of system ``name`` (:data:`SYSTEMS`) run for ``stop`` s."""
     scenario_name, changes = SYSTEMS[name]
-    scenario = with_overrides(load_scenario(ROOT / "scenarios" / f"{scenario_name}.toml"),
-                              {**changes, "simulation.stop_time": stop})
+    return with_overrides(load_scenario(ROOT / "scenarios" / f"{scenario_name}.toml"), {**changes, "simulation.stop_time": stop})
+
+
+def measure(name: str, stop: float, repeat: int, work: Path) -> dict:
+    scenario = system_scenario(name, stop)
     osp = work / name / "osp"
     export_scenario(scenario, "osp", osp)
     steps = scenario.steps
@@ -78,6 +82,8 @@ def main() -> None:
                         help="simulated s of the formation (default 2)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     args = parser.parse_args()
+    valid_scenarios(parser, lambda: [system_scenario("one_pair", args.stop_time),
+                                     system_scenario("formation", args.formation_stop_time)])
     with tempfile.TemporaryDirectory(prefix="auh_peers_") as tmp:
         results = {"one_pair": measure("one_pair", args.stop_time, args.repeat, Path(tmp)),
                    "formation": measure("formation", args.formation_stop_time, args.repeat, Path(tmp))}

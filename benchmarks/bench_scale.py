@@ -35,7 +35,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
 
+from bench_args import count, seconds  # noqa: E402
 from orchestrator.formation.scenario import Scenario, parse_scenario  # noqa: E402
 from orchestrator.master.execution import available_cores  # noqa: E402
 from orchestrator.runner import run_scenario  # noqa: E402
@@ -148,15 +150,13 @@ def main(argv=None) -> int:
     parser.add_argument("--agents", default="4,16,64", help="formation sizes N, comma-separated (default 4,16,64)")
     parser.add_argument("--workers", default=f"1,{available_cores()}",
                         help="worker counts K, comma-separated (default 1 and the cores this process may run on)")
-    parser.add_argument("--stop-time", type=float, default=2.0, metavar="T", help="simulated s per run (default 2)")
-    parser.add_argument("--repeat", type=int, default=3, help="runs per (N, K); the median is reported (default 3)")
+    parser.add_argument("--stop-time", type=seconds, default=2.0, metavar="T", help="simulated s per run (default 2)")
+    parser.add_argument("--repeat", type=count(), default=3, help="runs per (N, K); the median is reported (default 3)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     parser.add_argument("--figure", type=Path, default=None, metavar="PNG",
                         help="also draw the cost per AUH-step against N, one line per worker count")
     args = parser.parse_args(argv)
     agents, workers = _counts(args.agents, "--agents"), _counts(args.workers, "--workers")
-    if not args.stop_time > 0 or args.repeat < 1:
-        raise SystemExit("bench_scale: --stop-time must be > 0 and --repeat >= 1")
     parallel = max(workers)
     capacity = [cores_available(parallel)] if parallel > 1 else []
     runs = []

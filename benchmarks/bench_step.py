@@ -57,6 +57,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
+from bench_args import count, seconds  # noqa: E402
 from bench_scale import ring_scenario, stepping_time  # noqa: E402
 from orchestrator.formation.structure import master_share, master_work as master_work_model  # noqa: E402
 from orchestrator.master import parallel  # noqa: E402
@@ -236,16 +237,14 @@ def measure(agents: int, stop_time: float, master_agents: int | None = None) -> 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--agents", type=int, default=16, help="formation size N (default 16)")
-    parser.add_argument("--stop-time", type=float, default=3.0, metavar="T", help="simulated s per run (default 3)")
-    parser.add_argument("--repeat", type=int, default=3, help="pairs of runs (default 3)")
+    parser.add_argument("--agents", type=count(2), default=16, help="formation size N, at least 2 (default 16)")
+    parser.add_argument("--stop-time", type=seconds, default=3.0, metavar="T", help="simulated s per run (default 3)")
+    parser.add_argument("--repeat", type=count(), default=3, help="pairs of runs (default 3)")
     parser.add_argument("--master-agents", type=int, default=None, metavar="M",
                         help="agents the master steps itself (default: the formation's share, "
                              "simulation.master_agents)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
     args = parser.parse_args(argv)
-    if args.agents < 2 or not args.stop_time > 0 or args.repeat < 1:
-        raise SystemExit("bench_step: --agents must be >= 2, --stop-time > 0 and --repeat >= 1")
     if args.master_agents is not None and not 1 <= args.master_agents <= args.agents - 1:
         raise SystemExit(f"bench_step: --master-agents must be from 1 to {args.agents - 1} (the agents less one for "
                          f"the worker), got {args.master_agents}")

@@ -24,7 +24,9 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
 
+from bench_args import seconds, valid_scenarios  # noqa: E402
 from orchestrator.formation.direct import run_direct  # noqa: E402
 from orchestrator.formation.network import consensus_error  # noqa: E402
 from orchestrator.formation.scenario import parse_scenario  # noqa: E402
@@ -53,7 +55,7 @@ def one_run(label: str, raw: dict) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--stop-time", type=float, default=200.0)
+    ap.add_argument("--stop-time", type=seconds, default=200.0, help="simulated s per run (default 200)")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args(argv)
     base = tomllib.loads(PAPER.read_text())
@@ -61,6 +63,7 @@ def main(argv=None) -> int:
     if not args.stop_time > t_b:
         ap.error(f"--stop-time: must exceed the end of the learning window t_b = {t_b:g} s (the consensus is measured over [t_f, t_b])")
     base["simulation"]["stop_time"] = args.stop_time
+    valid_scenarios(ap, lambda: parse_scenario(copy.deepcopy(base), PAPER))
     runs = [("ideal, no triggering", base)]
     for rel, interval in TRIGGERS:
         raw = copy.deepcopy(base)

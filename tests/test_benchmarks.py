@@ -2,8 +2,10 @@
 bench_breakdown.py's arithmetic on hand-made totals and its timings of a real run."""
 
 import argparse
+import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 from numpy.testing import assert_allclose
@@ -35,7 +37,7 @@ def test_argument_types_name_what_they_take(parse, text, message):
 
 def test_a_run_that_failed_stops_the_benchmark_with_its_error_and_folder(tmp_path):
     """A failing plant (a pitch limit of 0.11 deg, reached in the transient): the benchmark stops naming the
-    run, the FMU's error and the folder that keeps what the run computed."""
+    run, the FMU's error and a copy of the run's folder that stays."""
     case = bd.scenario("adaptive", 5.0, None)
     case.plant_parameters["theta_limit"] = 0.002
     result = bd.run_scenario(case, tmp_path / "failing")
@@ -44,7 +46,12 @@ def test_a_run_that_failed_stops_the_benchmark_with_its_error_and_folder(tmp_pat
         completed(result, "the adaptive run")
     message = str(stopped.value.code)
     assert "the adaptive run did not complete:" in message and result.summary["error"] in message
-    assert str(result.run_dir) in message and (result.run_dir / "results.csv").exists()
+    kept = Path(message.rsplit("(what it computed is kept in ", 1)[1].rstrip(")"))
+    try:  # a copy outside the benchmark's temporary folder, which goes when the benchmark stops
+        assert kept.name == result.run_dir.name and kept.parent != result.run_dir.parent
+        assert (kept / "results.csv").read_bytes() == (result.run_dir / "results.csv").read_bytes()
+    finally:
+        shutil.rmtree(kept.parent)
     assert completed(bd.run_scenario(bd.scenario("adaptive", 0.05, None), tmp_path / "fine"), "a run").complete
 
 
@@ -56,6 +63,8 @@ def test_a_run_that_failed_stops_the_benchmark_with_its_error_and_folder(tmp_pat
     ("bench_network.py", ["--calls", "0"], "--calls"),
     ("bench_weight_ports.py", ["--repeat", "x"], "--repeat"),
     ("bench_breakdown.py", ["--stop-time", "nan"], "--stop-time"),
+    ("bench_scale.py", ["--repeat", "0"], "--repeat"),
+    ("bench_step.py", ["--agents", "1"], "--agents"),
 ])
 def test_a_bad_value_is_a_usage_error_naming_the_option(script, args, option):
     """Before any run: exit code 2, argparse's message naming the option, no traceback."""
@@ -91,19 +100,41 @@ def test_the_extra_cost_adds_up_to_the_difference_of_the_totals(cosim_wall, dire
     assert_allclose([extra["fmus"], extra["maths"], extra["observers"]], [250.0, 100.0, 80.0])
 
 
-def test_timed_accumulates_by_key_and_restores_the_method():
-    class Thing:
+def test_timed_counts_by_key_once_per_outermost_call_and_restores_the_method():
+    class Base:
         def __init__(self, name):
             self.name = name
 
         def work(self, x):
             return 2 * x
 
-    original, totals = Thing.work, {}
-    with bd.timed(Thing, "work", totals, lambda thing: thing.name):
-        assert [Thing("a").work(1), Thing("b").work(2), Thing("a").work(3)] == [2, 4, 6]
-    assert Thing.work is original
-    assert sorted(totals) == ["a", "b"] and all(v > 0 for v in totals.values())
+    class Thing(Base):
+        def outer(self, x):
+            return self.work(x) + 1  # the same key inside: counted once
+
+    totals = {}
+    timing = bd.Timing(totals)
+    with bd.timed(Thing, "work", timing, lambda thing: thing.name), \
+            bd.timed(Thing, "outer", timing, lambda thing: thing.name):
+        assert [Thing("a").work(1), Thing("b").outer(2), Thing("a").work(3)] == [2, 5, 6]
+        timing.counting = False
+        assert Thing("c").work(4) == 8  # not counting: not timed
+    assert "work" not in vars(Thing) and "outer" in vars(Thing) and Thing.work is Base.work
+    assert sorted(totals) == ["a", "b"] and all(v >= 0 for v in totals.values())
+
+
+def test_a_timing_counts_only_while_the_call_it_follows_runs():
+    class Run:
+        def run(self, inner):
+            return inner()
+
+    timing = bd.Timing({}, counting=False)
+    seen = []
+    with bd.counting_while(Run, "run", timing):
+        seen.append(timing.counting)
+        assert Run().run(lambda: timing.counting) is True
+        seen.append(timing.counting)
+    assert seen == [False, False] and "run" in vars(Run)
 
 
 def test_a_real_run_is_timed_piece_by_piece(tmp_path):
@@ -139,12 +170,30 @@ def test_the_summary_takes_its_pieces_from_the_median_repeat():
                   "tracking_monitor": 0.2e-3, "communication_monitor": 0.1e-3}
         direct = {"controller_maths": 2.5e-3, "plant_maths": 1e-3, "exchange": 0.5e-3}
         return {"steps": 10, "cosim_step_us": 1000.0 * scale, "instrumented_step_us": 1100.0 * scale,
-                "direct_step_us": 500.0 * scale,
+                "direct_step_us": 400.0 * scale, "instrumented_direct_step_us": 500.0 * scale,
                 "cosim_us": bd.split({k: v * scale for k, v in totals.items()}, 11e-3 * scale, 10, bd.COSIM),
                 "direct_us": bd.split({k: v * scale for k, v in direct.items()}, 5e-3 * scale, 10, bd.DIRECT)}
 
     out = bd.summarize([repeat(1.0), repeat(3.0), repeat(2.0)], "adaptive")
-    assert_allclose([out["cosim_step_us"], out["instrumented_step_us"], out["overhead"]], [2000.0, 2200.0, 2.0])
-    assert out["pieces_of"] == {"instrumented_step_us": 2200.0, "direct_step_us": 1000.0}
+    assert_allclose([out["cosim_step_us"], out["instrumented_step_us"], out["overhead"]], [2000.0, 2200.0, 2.5])
+    assert out["pieces_of"] == {"instrumented_step_us": 2200.0, "instrumented_direct_step_us": 1000.0}
     assert_allclose(out["cosim_us"]["controllers"], 800.0)
     assert_allclose(sum(out["extra_us"].values()), 2200.0 - 1000.0)
+    even = bd.summarize([repeat(1.0), repeat(4.0), repeat(3.0), repeat(2.0)], "adaptive")
+    assert even["pieces_of"]["instrumented_step_us"] == 2200.0  # the lower middle of an even count
+    assert_allclose(even["cosim_step_us"], 2500.0)
+
+
+@pytest.mark.parametrize("script, args", [
+    ("bench_breakdown.py", ["--stop-time", "0.015"]),
+    ("bench_event_exchange.py", ["--stop-time", "1e9"]),
+    ("bench_campaign.py", ["--stop-time", "0.015"]),
+])
+def test_options_that_make_an_invalid_scenario_are_a_usage_error(script, args):
+    """A stop time the scenario refuses (not a whole number of steps, or too many): the scenario's own
+    message, before any run, exit code 2."""
+    done = subprocess.run([sys.executable, str(ROOT / "benchmarks" / script), *args], capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 2, done.stderr
+    assert "the scenario these options make is not valid" in done.stderr and "simulation.stop_time" in done.stderr
+    assert "Traceback" not in done.stderr

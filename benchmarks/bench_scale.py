@@ -13,8 +13,9 @@ FMUs loaded and instantiated, the workers started, the stepping, the results wri
 what it spends before the first step and after the last, ``run_s - wall_s``. ``--json`` prints
 ``{"runs": [{"agents": N, "workers": K, "steps": S, "wall_s": .., "us_per_agent_step": .., "run_s": ..,
 "start_s": ..}, ...]}`` (and, for ``K > 1``, ``ratio_paired``: the median of each run's time over the
-one-process run just before it, ``ratios_paired_all``: each of those, and with 4 runs or more
-``ratio_paired_quartiles``: their first and third quartile) with ``load_average`` and ``cores_available``: how many cores the largest K busy processes got
+one-process run just before it, ``ratios_paired_all``: each of those, with 4 runs or more
+``ratio_paired_quartiles``: their first and third quartile, and ``ratio_sandwiched``: the median of each
+run's time over the mean of the one-process runs just before and just after it, :func:`sandwiched`) with ``load_average`` and ``cores_available``: how many cores the largest K busy processes got
 at once, before and after the runs (:func:`cores_available`; 2.0 on two free cores; this VM
 gave 1.5-2.0 within minutes), since a speed-up can only be read against it.
 """
@@ -109,7 +110,16 @@ def measure(agents: int, workers: list[int], stop_time: float, repeat: int) -> l
             if len(ratios) >= 4:  # the middle half of them: how far this VM moved the ratio
                 q1, _, q3 = statistics.quantiles(ratios, n=4, method="inclusive")
                 runs[-1]["ratio_paired_quartiles"] = [q1, q3]
+            runs[-1]["ratio_sandwiched"] = statistics.median(sandwiched(walls[1], walls[k]))
     return runs
+
+
+def sandwiched(ones: list[float], others: list[float]) -> list[float]:
+    """Each of ``others`` (the runs of a worker count, one per round) over the mean of the one-process runs
+    around it: the one of its round, just before it, and the next round's, just after (the last has only
+    the one before). A VM whose speed drifts linearly over the three runs cancels exactly; pairing with
+    the run before only leaves the drift of one run in each ratio."""
+    return [b / ((ones[i] + ones[i + 1]) / 2 if i + 1 < len(ones) else ones[i]) for i, b in enumerate(others)]
 
 
 def _busy_loop(n: int) -> float:
@@ -165,7 +175,8 @@ def main(argv=None) -> int:
         for r in measure(n, [k for k in workers if k <= n], args.stop_time, args.repeat):
             runs.append(r)
             if not args.json:
-                paired = f"  {r['ratio_paired']:.3f} of 1 process (paired)" if "ratio_paired" in r else ""
+                paired = (f"  {r['ratio_paired']:.3f} of 1 process (paired; {r['ratio_sandwiched']:.3f} against the "
+                          "runs before and after)") if "ratio_paired" in r else ""
                 if "ratio_paired_quartiles" in r:
                     paired += " [quartiles {:.3f}, {:.3f}; at or below 0.6 in {} of {}]".format(
                         *r["ratio_paired_quartiles"], sum(x <= 0.6 for x in r["ratios_paired_all"]),

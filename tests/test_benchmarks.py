@@ -197,3 +197,18 @@ def test_options_that_make_an_invalid_scenario_are_a_usage_error(script, args):
     assert done.returncode == 2, done.stderr
     assert "the scenario these options make is not valid" in done.stderr and "simulation.stop_time" in done.stderr
     assert "Traceback" not in done.stderr
+
+
+@pytest.mark.parametrize("drift", [0.0, 0.02, -0.03])
+def test_a_ratio_against_the_runs_around_it_cancels_a_linear_drift(drift):
+    """Rounds of a one-process run then a 2-process run taking 0.55 of it, on a machine whose speed drifts
+    linearly (``drift`` per run): the ratio against the runs before and after is 0.55 for every run but the
+    last, while the one against the run before carries the drift of one run."""
+    import bench_scale
+
+    speed = [1.0 + drift * j for j in range(12)]  # the VM's slowness at each of 12 runs, one after the other
+    ones, twos = [2.0 * speed[2 * i] for i in range(6)], [0.55 * 2.0 * speed[2 * i + 1] for i in range(6)]
+    ratios = bench_scale.sandwiched(ones, twos)
+    assert_allclose(ratios[:-1], 0.55, rtol=1e-12)
+    assert_allclose(ratios[-1], twos[-1] / ones[-1])
+    assert_allclose([b / a for a, b in zip(ones, twos)], [0.55 * speed[2 * i + 1] / speed[2 * i] for i in range(6)])

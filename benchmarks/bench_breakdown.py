@@ -4,9 +4,9 @@
 
 Each repeat runs the paper scenario (``scenarios/paper_lozenge.toml``, 4 AUHs, one process) four
 times for ``--stop-time`` simulated seconds, after a first 1-s run of each kind (what a process does
-once): through the FMUs untimed and then with every piece of the master's step timed, and directly
-(``orchestrator.formation.direct``) untimed and then with its maths timed. The FMI overhead is the
-ratio of the untimed runs; the pieces come from the timed ones, in us per macro step:
+once), in two back-to-back pairs: through the FMUs and directly (``orchestrator.formation.direct``)
+untimed, then both with every piece timed (the master's step, and the maths in either). The FMI
+overhead is the ratio of the untimed pair; the pieces come from the timed one, in us per macro step:
 
 * ``controllers``, ``plants``, ``leader``: the ``fmi2DoStep`` calls of each role (fmpy's ctypes call,
   pythonfmu's C++ layer, the FMU's adapter and the maths); ``controller_maths`` and ``plant_maths`` are
@@ -197,14 +197,14 @@ def extra_cost(cosim: dict, direct: dict) -> dict[str, float]:
 
 
 def one_repeat(mode: str, stop_time: float, experience_dir, work: Path, r: int) -> dict:
-    # the untimed run first: it also loads the FMUs' copies of the maths (maths_classes)
-    plain = run_scenario(scenario(mode, stop_time, experience_dir), work / f"plain-{r}")
+    # each pair back to back (the untimed pair for the overhead, the timed pair for the pieces); the
+    # untimed co-simulation first, which also loads the FMUs' copies of the maths (maths_classes)
+    plain = completed(run_scenario(scenario(mode, stop_time, experience_dir), work / f"plain-{r}"), f"the {mode} run")
+    plain_direct = run_direct(scenario(mode, stop_time, experience_dir))
     totals: dict = {}
     with instrumented(totals, direct=False):
-        timed_run = run_scenario(scenario(mode, stop_time, experience_dir), work / f"timed-{r}")
-    for result in (timed_run, plain):
-        completed(result, f"the {mode} run")
-    plain_direct = run_direct(scenario(mode, stop_time, experience_dir))
+        timed_run = completed(run_scenario(scenario(mode, stop_time, experience_dir), work / f"timed-{r}"),
+                              f"the timed {mode} run")
     direct_totals: dict = {}
     with instrumented(direct_totals, direct=True):
         direct = run_direct(scenario(mode, stop_time, experience_dir))

@@ -35,11 +35,17 @@ formation's own, ``simulation.master_agents``) can only follow a whole agent at 
 "parts_us": {part: median}, "by_kind_us": {kind: {part: median}}, "agent_step_us": {"worker": ..,
 "master": ..}, "balanced_master_agents": .., "leader_step_us": .., "master_work_agent_steps": ..,
 "master_work_model": .., "rings": {"late_steps": .., "latency_ms": ..}, "stalls": {"steps": ..,
-"excess_ms": ..}}, ...]}`` (the last two: :func:`summarize`): the share that the run's normal steps would balance best
-(:func:`balanced_share`; a VM whose vCPUs change speed gives another one next run), the leader's doStep
-(timed in the master, :func:`timed_steps`), and the master's own work less the worker's in agent steps,
-each process's counted in its own agents' steps so that the vCPUs' speeds cancel (:func:`master_work`),
-against what :data:`~orchestrator.formation.structure.MASTER_WORK` gives.
+"excess_ms": ..}, "one_process_agent_stepping_us": .., "agent_stepping_us": {"master": .., "worker": ..},
+"agent_slowdown": {"master": .., "worker": ..}}, ...]}`` (``rings`` and ``stalls``: :func:`summarize`): the
+share that the run's normal steps would balance best (:func:`balanced_share`; a VM whose vCPUs change
+speed gives another one next run), the leader's doStep (timed in the master, :func:`timed_steps`), the
+master's own work less the worker's in agent steps, each process's counted in its own agents' steps so
+that the vCPUs' speeds cancel (:func:`master_work`), against what
+:data:`~orchestrator.formation.structure.MASTER_WORK` gives; and what stepping an agent's simulators
+costs in one process (:func:`timed_stepping`, less the leader's doSteps, over N) and in each of the two
+(:func:`agent_stepping`), with their ratio (``agent_slowdown``): what moves the run's ratio to one
+process besides the co-simulation, the VM's drift between the two runs and what two vCPUs computing at
+once cost each other, which no share can recover (0.71-1.51 in three runs of one minute, 2026-12-22).
 """
 
 from __future__ import annotations
@@ -60,7 +66,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from bench_args import count, seconds  # noqa: E402
 from bench_scale import ring_scenario, stepping_time  # noqa: E402
 from orchestrator.formation.structure import master_share, master_work as master_work_model  # noqa: E402
-from orchestrator.master import parallel  # noqa: E402
+from orchestrator.master import algorithm, parallel  # noqa: E402
 from orchestrator.master.slave import Slave  # noqa: E402
 
 START, ANSWERED = -1, -2  # the trace's pseudo-points (parallel.TRACE)
@@ -164,16 +170,41 @@ def master_work(parts: dict[int, dict[str, float]], every: int, last: int, agent
     the two vCPUs' speeds cancel: ``e = master / c_m - worker / c_w + N - 2 m``.
     """
     steps = _other_steps(parts, every, last)
+    c_m, c_w = agent_stepping(parts, every, last, agents, master_agents, leader)
+    return (statistics.median(p["master"] for p in steps) / c_m - statistics.median(p["worker"] for p in steps) / c_w
+            + agents - 2 * master_agents)
 
-    def median(part):
-        return statistics.median(p[part] for p in steps)
 
-    c_w = median("w_sims") / (agents - master_agents)
-    c_m = (median("m_sims") - leader) / master_agents
+def agent_stepping(parts: dict[int, dict[str, float]], every: int, last: int, agents: int, master_agents: int,
+                   leader: float) -> tuple[float, float]:
+    """``(c_m, c_w)``: what stepping an agent's simulators (their inputs and doSteps) costs (s) in the master and
+    in the worker, over the steps of :func:`kind_of` ``other``: ``(median m_sims - leader) / m`` and ``median
+    w_sims / (N - m)`` (:func:`master_work`)."""
+    steps = _other_steps(parts, every, last)
+    c_w = statistics.median(p["w_sims"] for p in steps) / (agents - master_agents)
+    c_m = (statistics.median(p["m_sims"] for p in steps) - leader) / master_agents
     if not (c_w > 0 and c_m > 0):
         raise SystemExit(f"bench_step: an agent's step came out at {1e6 * c_m:.1f} us in the master and {1e6 * c_w:.1f} us "
                          "in the worker (the leader's doStep outweighs the master's agents?); give each process more agents")
-    return median("master") / c_m - median("worker") / c_w + agents - 2 * master_agents
+    return c_m, c_w
+
+
+@contextmanager
+def timed_stepping():
+    """The durations (s) of each stepping of the simulators in this process while inside (a list that fills:
+    ``algorithm.step_simulators``, their inputs and doSteps, wrapped)."""
+    durations, original = [], algorithm.step_simulators
+
+    def step_simulators(*args):
+        start = time.perf_counter()
+        original(*args)
+        durations.append(time.perf_counter() - start)
+
+    algorithm.step_simulators = step_simulators
+    try:
+        yield durations
+    finally:
+        algorithm.step_simulators = original
 
 
 @contextmanager
@@ -212,7 +243,10 @@ def balanced_share(worker: float, master: float, costs: dict[str, float], agents
 def measure(agents: int, stop_time: float, master_agents: int | None = None) -> dict:
     """One run in one process and one traced run on 2 processes (the master stepping ``master_agents``
     agents, None: the formation's share); the 2-process step's parts."""
-    one_wall, steps, _ = stepping_time(agents, 1, stop_time)
+    with timed_stepping() as stepping, timed_steps(LEADER) as leader_alone:
+        one_wall, steps, _ = stepping_time(agents, 1, stop_time)
+    # an agent's stepping in one process, as agent_stepping counts it in each of two
+    alone = (statistics.median(stepping) - statistics.median(leader_alone)) / agents
     with tempfile.TemporaryDirectory(prefix="auh_bench_step_") as traces, timed_steps(LEADER) as leader:
         parallel.TRACE = traces
         try:
@@ -227,12 +261,15 @@ def measure(agents: int, stop_time: float, master_agents: int | None = None) -> 
     costs = agent_step_costs(parts, every, steps - 1, agents, share)
     other = summary["by_kind_us"]["other"]
     leader_step = statistics.median(leader)
+    c_m, c_w = agent_stepping(parts, every, steps - 1, agents, share, leader_step)
     return {"agents": agents, "master_agents": share, "steps": steps, "one_process_step_us": 1e6 * one_wall / steps,
             **summary, "agent_step_us": costs,
             "balanced_master_agents": balanced_share(other["worker"], other["master"], costs, agents, share),
             "leader_step_us": 1e6 * leader_step,
             "master_work_agent_steps": master_work(parts, every, steps - 1, agents, share, leader_step),
-            "master_work_model": master_work_model(agents)}
+            "master_work_model": master_work_model(agents), "one_process_agent_stepping_us": 1e6 * alone,
+            "agent_stepping_us": {"master": 1e6 * c_m, "worker": 1e6 * c_w},
+            "agent_slowdown": {"master": c_m / alone, "worker": c_w / alone}}
 
 
 def main(argv=None) -> int:
@@ -267,6 +304,10 @@ def main(argv=None) -> int:
             print(f"  rings: {rings['late_steps']} steps with one answered over {1e3 * LATE_RING:.1f} ms late, "
                   f"{rings['latency_ms']:.1f} ms of latency in all; stalls: {stalls['steps']} steps over twice the "
                   f"median, {stalls['excess_ms']:.1f} ms beyond it")
+            slow = run["agent_slowdown"]
+            print(f"  an agent's stepping (its inputs and doSteps): {run['one_process_agent_stepping_us']:.0f} us in one "
+                  f"process; with two, {slow['master']:.2f}x that in the master and {slow['worker']:.2f}x in the worker "
+                  "(the VM's drift between the two runs and what two vCPUs computing at once cost each other)")
             print(f"  the master's own work less the worker's: {run['master_work_agent_steps']:.2f} agent steps, each "
                   f"process's in its own (the leader's doStep {run['leader_step_us']:.0f} us); MASTER_WORK gives "
                   f"{run['master_work_model']:.2f}")

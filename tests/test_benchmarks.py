@@ -212,3 +212,17 @@ def test_a_ratio_against_the_runs_around_it_cancels_a_linear_drift(drift):
     assert_allclose(ratios[:-1], 0.55, rtol=1e-12)
     assert_allclose(ratios[-1], twos[-1] / ones[-1])
     assert_allclose([b / a for a, b in zip(ones, twos)], [0.55 * speed[2 * i + 1] / speed[2 * i] for i in range(6)])
+
+
+def test_bench_step_times_each_stepping_of_the_simulators(tmp_path):
+    """bench_step.timed_stepping: one duration per macro step of a one-process run (each within the run's
+    stepping time), and the algorithm's function restored."""
+    import bench_step
+    from orchestrator.master import algorithm
+
+    original = algorithm.step_simulators
+    with bench_step.timed_stepping() as durations:
+        result = bd.run_scenario(bench_step.ring_scenario(2, 0.05), tmp_path / "ring")
+    assert result.complete and algorithm.step_simulators is original
+    assert len(durations) == result.outcome.steps == 5
+    assert 0 < sum(durations) < result.outcome.wall_time

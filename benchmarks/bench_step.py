@@ -190,42 +190,36 @@ def agent_stepping(parts: dict[int, dict[str, float]], every: int, last: int, ag
 
 
 @contextmanager
-def timed_stepping():
-    """The durations (s) of each stepping of the simulators in this process while inside (a list that fills:
-    ``algorithm.step_simulators``, their inputs and doSteps, wrapped)."""
-    durations, original = [], algorithm.step_simulators
+def timed_calls(owner, attribute: str, select=None):
+    """The durations (s) of the calls of ``owner.attribute`` in this process while inside (a list that fills,
+    a call each), of those whose arguments ``select(*args)`` accepts when given; restored on the way out."""
+    durations, original = [], getattr(owner, attribute)
 
-    def step_simulators(*args):
+    def wrapper(*args):
+        if select is not None and not select(*args):
+            return original(*args)
         start = time.perf_counter()
         original(*args)
         durations.append(time.perf_counter() - start)
 
-    algorithm.step_simulators = step_simulators
+    setattr(owner, attribute, wrapper)
     try:
         yield durations
     finally:
-        algorithm.step_simulators = original
+        setattr(owner, attribute, original)
 
 
-@contextmanager
+def timed_stepping():
+    """:func:`timed_calls` of each stepping of the simulators (``algorithm.step_simulators``, their inputs and
+    doSteps)."""
+    return timed_calls(algorithm, "step_simulators")
+
+
 def timed_steps(name: str):
-    """The durations (s) of the doSteps of simulator ``name`` in this process while inside (a list that
-    fills, a doStep each): :class:`~orchestrator.master.slave.Slave.do_step` wrapped, which adds a call
-    and a comparison (under 1 us) to every doStep of this process, and a timing to that name's only."""
-    durations, original = [], Slave.do_step
-
-    def do_step(self, t, h):
-        if self.name != name:
-            return original(self, t, h)
-        start = time.perf_counter()
-        original(self, t, h)
-        durations.append(time.perf_counter() - start)
-
-    Slave.do_step = do_step
-    try:
-        yield durations
-    finally:
-        Slave.do_step = original
+    """:func:`timed_calls` of the doSteps of simulator ``name``: :class:`~orchestrator.master.slave.Slave.do_step`
+    wrapped, which adds a call and a comparison (under 1 us) to every doStep of this process, and a timing
+    to that name's only."""
+    return timed_calls(Slave, "do_step", lambda slave, t, h: slave.name == name)
 
 
 def balanced_share(worker: float, master: float, costs: dict[str, float], agents: int, master_agents: int) -> int:

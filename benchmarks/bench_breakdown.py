@@ -49,6 +49,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from bench_args import completed, count, seconds, stop, valid_scenarios  # noqa: E402
 from bench_paper import scenario  # noqa: E402
+from bench_patch import patched  # noqa: E402
 from orchestrator.formation.direct import run_direct  # noqa: E402
 from orchestrator.formation.monitor import TrackingMonitor  # noqa: E402
 from orchestrator.formation.network import Channel, CommunicationMonitor  # noqa: E402
@@ -95,50 +96,41 @@ class Timing:
 @contextlib.contextmanager
 def timed(owner, attribute: str, timing: Timing, key):
     """While inside, every call of ``owner.attribute`` adds its duration (s) to ``timing.totals[key]``, or
-    to ``[key(self)]`` when ``key`` is callable (a method), while ``timing.counting``; restored on the way
-    out (an inherited attribute by removing the wrapper)."""
-    original, own = getattr(owner, attribute), attribute in vars(owner)
+    to ``[key(self)]`` when ``key`` is callable (a method), while ``timing.counting`` (:func:`patched`)."""
     totals, depth = timing.totals, timing.depth
 
-    def wrapper(*args, **kwargs):
-        name = key(args[0]) if callable(key) else key
-        if not timing.counting or depth.get(name):
-            return original(*args, **kwargs)
-        depth[name] = 1
-        start = time.perf_counter()
-        try:
-            return original(*args, **kwargs)
-        finally:
-            totals[name] = totals.get(name, 0.0) + time.perf_counter() - start
-            depth[name] = 0
+    def make(original):
+        def wrapper(*args, **kwargs):
+            name = key(args[0]) if callable(key) else key
+            if not timing.counting or depth.get(name):
+                return original(*args, **kwargs)
+            depth[name] = 1
+            start = time.perf_counter()
+            try:
+                return original(*args, **kwargs)
+            finally:
+                totals[name] = totals.get(name, 0.0) + time.perf_counter() - start
+                depth[name] = 0
+        return wrapper
 
-    setattr(owner, attribute, wrapper)
-    try:
+    with patched(owner, attribute, make):
         yield timing
-    finally:
-        if own:
-            setattr(owner, attribute, original)
-        else:
-            delattr(owner, attribute)
 
 
 @contextlib.contextmanager
 def counting_while(owner, attribute: str, timing: Timing):
     """``timing.counting`` only during calls of ``owner.attribute`` (e.g. an execution's ``run``)."""
-    original = getattr(owner, attribute)
+    def make(original):
+        def wrapper(*args, **kwargs):
+            timing.counting = True
+            try:
+                return original(*args, **kwargs)
+            finally:
+                timing.counting = False
+        return wrapper
 
-    def wrapper(*args, **kwargs):
-        timing.counting = True
-        try:
-            return original(*args, **kwargs)
-        finally:
-            timing.counting = False
-
-    setattr(owner, attribute, wrapper)
-    try:
+    with patched(owner, attribute, make):
         yield timing
-    finally:
-        setattr(owner, attribute, original)
 
 
 @contextlib.contextmanager

@@ -64,6 +64,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from bench_args import count, seconds  # noqa: E402
+from bench_patch import patched  # noqa: E402
 from bench_scale import ring_scenario, stepping_time  # noqa: E402
 from orchestrator.formation.structure import master_share, master_work as master_work_model  # noqa: E402
 from orchestrator.master import algorithm, parallel  # noqa: E402
@@ -192,21 +193,20 @@ def agent_stepping(parts: dict[int, dict[str, float]], every: int, last: int, ag
 @contextmanager
 def timed_calls(owner, attribute: str, select=None):
     """The durations (s) of the calls of ``owner.attribute`` in this process while inside (a list that fills,
-    a call each), of those whose arguments ``select(*args)`` accepts when given; restored on the way out."""
-    durations, original = [], getattr(owner, attribute)
+    a call each), of those whose arguments ``select(*args)`` accepts when given (:func:`patched`)."""
+    durations = []
 
-    def wrapper(*args):
-        if select is not None and not select(*args):
-            return original(*args)
-        start = time.perf_counter()
-        original(*args)
-        durations.append(time.perf_counter() - start)
+    def make(original):
+        def wrapper(*args):
+            if select is not None and not select(*args):
+                return original(*args)
+            start = time.perf_counter()
+            original(*args)
+            durations.append(time.perf_counter() - start)
+        return wrapper
 
-    setattr(owner, attribute, wrapper)
-    try:
+    with patched(owner, attribute, make):
         yield durations
-    finally:
-        setattr(owner, attribute, original)
 
 
 def timed_stepping():

@@ -2,8 +2,8 @@
 
     python benchmarks/sweep_network.py [--stop-time 200] [--json FILE]
 
-Runs the paper scenario with ``orchestrator.formation.direct`` (bit for bit the co-simulation on an
-ideal network; the only host that models the channel until the master is wired) for each
+Runs the paper scenario with ``orchestrator.formation.direct`` (the same maths and the same channel
+as the co-simulation, bit for bit, ``tests/test_network.py``, without the FMI calls) for each
 trigger setting (``trigger_rel`` at ``min_interval = 0.1 s``, then longer ``min_interval``)
 and each Bernoulli loss rate (0.1 s delay), and prints per run: the largest error after
 ``t_f`` (m or rad), broadcasts per AUH, values sent, messages lost, and the consensus error

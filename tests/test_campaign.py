@@ -160,6 +160,21 @@ def test_case_seed_depends_on_campaign_seed_and_index():
     assert len(seeds) == 100
 
 
+def test_the_documented_sweep_file_plans(tmp_path):
+    """docs/campaigns.md's example sweep file, as printed, is a valid campaign: 3 x 2 grid points
+    times 50 Monte Carlo runs, every case's scenario checked (a top-level seed next to
+    [monte_carlo] was once in it, which the parser refuses)."""
+    text = (ROOT / "docs" / "campaigns.md").read_text()
+    example = text.split("## The sweep file", 1)[1].split("```toml\n", 1)[1].split("```", 1)[0]
+    (tmp_path / "sweeps").mkdir()
+    (tmp_path / "scenarios").symlink_to(ROOT / "scenarios")
+    sweep = tmp_path / "sweeps" / "gain_grid.toml"
+    sweep.write_text(example)
+    plan = campaign.plan_campaign(sweep)
+    assert len(plan.cases) == 3 * 2 * 50
+    assert {c.overrides["controller.parameters.Gamma"] for c in plan.cases} == {0.001, 0.01, 0.1}
+
+
 BAD_SWEEPS = [
     ("no base", "[[axes]]\npath='simulation.stop_time'\nvalues=[1.0]", "base: required"),
     ("missing base file", "base='nowhere.toml'\n[[axes]]\npath='simulation.stop_time'\nvalues=[1.0]", "base: no scenario file"),

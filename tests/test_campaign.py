@@ -207,6 +207,11 @@ BAD_SWEEPS = [
      "[[monte_carlo.draw]]\npath='simulation.stop_time'\ndistribution='choice'\nvalues=[1.0]", "is swept twice"),
     ("two seeds", "{base}\nseed=3\n[monte_carlo]\nruns=2\nseed=1\n[[monte_carlo.draw]]\npath='simulation.stop_time'\n"
      "distribution='choice'\nvalues=[1.0]", "seed: give the campaign seed once"),
+    ("name up a folder", "name='../evil'\n{base}\n[[axes]]\npath='simulation.stop_time'\nvalues=[1.0]",
+     "name: '../evil' names the campaign folder"),
+    ("absolute name", "name='/tmp/elsewhere'\n{base}\n[[axes]]\npath='simulation.stop_time'\nvalues=[1.0]",
+     "name: '/tmp/elsewhere' names the campaign folder"),
+    ("empty name", "name=''\n{base}\n[[axes]]\npath='simulation.stop_time'\nvalues=[1.0]", "name: '' names the campaign folder"),
     ("initial pitch", "{base}\n[[axes]]\npath='agents[0].eta0[4]'\nvalues=[2.0]", "initial pitch"),
     ("parallel cases", "{base}\n[overrides]\n\"simulation.workers\" = 2\n[[axes]]\npath='simulation.stop_time'\n"
      "values=[1.0]", "case c0000 (simulation.stop_time = 1.0): simulation.workers: 2, but a campaign runs each case "

@@ -479,6 +479,29 @@ def test_the_osp_export_of_the_paper_scenario_reproduces_its_run(tmp_path):
     assert np.abs(a["auh1_plant.eta[1]"] - a["auh1_plant.eta[1]"][0]).max() > 1.0  # the formation really moved
 
 
+@pytest.mark.parametrize("variable, value, reason", [
+    ("eta0[5]", "1.6", "eta0[5]: initial pitch 1.6 rad is beyond theta_limit"),
+    ("nu0[2]", "NaN", "nu0: the initial state must be finite"),
+])
+@pytest.mark.scenario
+def test_a_plant_refusing_its_parameters_in_an_osp_run_says_so(tmp_path, capsys, variable, value, reason):
+    """The OSP file lists the controller before its plant: the controller leaves Initialization Mode
+    first and refuses the pose it reads from the plant, which has none; the plant's own reason, which
+    the next exit gives, must be in the error too (it once was not)."""
+    from orchestrator.formation.scenario import load_scenario
+
+    exported = export_scenario(load_scenario(ROOT / "scenarios" / "two_auh.toml"), "osp", tmp_path / "osp")
+    tree = etree.parse(str(exported))
+    plant = next(s for s in tree.getroot().iter(f"{{{NS}}}Simulator") if s.get("name") == "port_plant")
+    initial = next(v for v in plant.iter(f"{{{NS}}}InitialValue") if v.get("variable") == variable)
+    initial[0].set("value", value)
+    tree.write(str(exported))
+    assert main(["run", str(exported), "--out", str(tmp_path / "run"), "--stop-time", "0.1"]) == 2
+    err = capsys.readouterr().err
+    assert "initialization failed: port_controller:" in err and "; and port_plant: " in err and reason in err
+    assert "Traceback" not in err
+
+
 @pytest.mark.parametrize("size", [6, 64, 65, 1200])  # a Python sum up to 64 values, a dot product above
 @pytest.mark.parametrize(
     "position, value",

@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..formation.scenario import ScenarioError, parse_path
+from ..formation.scenario import ScenarioError, folder_name_problem, parse_path
 
 DISTRIBUTIONS = {"uniform": ("low", "high"), "normal": ("mean", "std"), "choice": ("values",)}
 MODES = ("set", "add")
@@ -123,6 +123,8 @@ def parse_sweep(raw: dict, source: Path, digest: str) -> Sweep:
     name = raw.get("name", source.stem)
     if not isinstance(name, str):
         raise SweepError(f"{where}: name: expected a string, got {name!r}")
+    if (problem := folder_name_problem(name, "the campaign folder (campaigns/NAME without --out)")) is not None:
+        raise SweepError(f"{where}: name: {problem}")
     overrides = raw.get("overrides", {})
     if not isinstance(overrides, dict):
         raise SweepError(f"{where}: overrides: expected a table of \"dotted.path\" = value")

@@ -307,9 +307,8 @@ def parse_scenario(raw: dict, source: Path | None = None) -> Scenario:
 
     meta = top.table("scenario")
     name = meta.get("name", str, source.stem if source else "scenario")
-    if not NAME_PATTERN.fullmatch(name) or ".." in name:
-        raise meta.error("name", f"{name!r} names the run folder: use letters, digits, '_', '-' and '.' only "
-                                 "(no path separators, no '..', not starting with '.')")
+    if (problem := folder_name_problem(name, "the run folder")) is not None:
+        raise meta.error("name", problem)
     description = meta.get("description", str, "")
     meta.finish()
 
@@ -475,6 +474,15 @@ def parse_scenario(raw: dict, source: Path | None = None) -> Scenario:
         workers=int(workers),
         master_agents=None if master_agents is None else int(master_agents),
     )
+
+
+def folder_name_problem(name: str, what: str) -> str | None:
+    """What is wrong with ``name`` as the name of a folder the command creates (``what``), or None:
+    one path component of letters, digits, '_', '-' and '.', never '..' nor a hidden name."""
+    if NAME_PATTERN.fullmatch(name) and ".." not in name:
+        return None
+    return (f"{name!r} names {what}: use letters, digits, '_', '-' and '.' only "
+            "(no path separators, no '..', not starting with '.')")
 
 
 def master_agents_problem(value: float, workers: int, agents: int) -> str | None:

@@ -133,6 +133,27 @@ def instantiate(slaves, t0: float) -> None:
             slave.setup(t0)
 
 
+def exit_initialization(slaves, t0: float) -> None:
+    """Take ``slaves`` (those still in Initialization Mode) out of it, in this order, each even when
+    one before it refused: the failure raised names every instance that refused, in this order.
+
+    An FMU that refuses its own parameters publishes no valid outputs, so an instance that exits
+    before it may refuse the outputs it reads from it (a controller judging a plant's pose): the
+    plant's own reason must be in the message too.
+    """
+    failures = []
+    for slave in slaves:
+        if not slave.initialized:
+            try:
+                slave.exit_initialization(t0)
+            except SimulationError as err:
+                failures.append(err)
+    if len(failures) == 1:
+        raise failures[0]
+    if failures:
+        raise SimulationError("; and ".join(map(str, failures)), failures[0].instance, t0)
+
+
 class IntegerSource:
     """An Integer reader ``read(t) -> int`` with a block's ``get(t)``: for the reads ahead of the
     observers (:meth:`ExecutionBase._read_ahead_of`) and a parallel worker's publishers. The slave's
@@ -390,10 +411,7 @@ class Execution(ExecutionBase):
         A ``check`` may do so for the sources it reads, so that an FMU refusing its parameters
         says so itself before the check judges its outputs.
         """
-        for name in simulators:
-            slave = self.slaves[name]
-            if not slave.initialized:
-                slave.exit_initialization(self.start_time)
+        exit_initialization([self.slaves[name] for name in simulators], self.start_time)
 
     # -- values ----------------------------------------------------------------
     def block(self, simulator: str, variables, every: int = 1, binary: str | None = None) -> "RealBlock":  # noqa: F821

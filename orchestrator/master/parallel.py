@@ -87,8 +87,8 @@ import numpy as np
 
 from .algorithm import (FixedStepAlgorithm, binary_block, block_of, calculate_functions, propagate,
                         resolve_connections, resolve_functions, step_simulators)
-from .execution import (SINGLE_THREADED_BLAS, ExecutionBase, IntegerSource, available_cores, instantiate,
-                        read_descriptions, resolve_descriptions, temporary_environment)
+from .execution import (SINGLE_THREADED_BLAS, ExecutionBase, IntegerSource, available_cores, exit_initialization,
+                        instantiate, read_descriptions, resolve_descriptions, temporary_environment)
 from .slave import BinaryBlock, SimulationError, Slave, exit_skipping_library_teardown, unpack
 from .structure import StructureError, SystemStructure
 
@@ -591,9 +591,7 @@ class _Partition:
 
     def exit_initialization(self, t0: float, names=None) -> None:
         """Leave Initialization Mode: ``names`` (default: all own simulators) still in it, in order."""
-        for name in self.order if names is None else names:
-            if not self.slaves[name].initialized:
-                self.slaves[name].exit_initialization(t0)
+        exit_initialization([self.slaves[name] for name in (self.order if names is None else names)], t0)
 
     def attach(self, data: np.ndarray, entries: list[Entry], owner: int, clock: _Clock) -> None:
         """Resolve the stepping data path over the shared slots of ``entries``."""

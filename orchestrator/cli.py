@@ -64,6 +64,9 @@ class Progress:
 
     def __call__(self, k: int, t: float) -> None:
         now = time.perf_counter()
+        if k == 0:  # the stepping starts: its wall time, as the summary's, from here
+            self.wall0 = now
+            return
         fraction = (t - self.start) / (self.stop - self.start)
         if self.tty:
             if now - self.last < self.min_interval and fraction < 1.0:
@@ -393,7 +396,7 @@ def cmd_export(args) -> int:
 def _export_target(out: Path, fmt: str, overwrite: bool) -> Path:
     """Check ``export --out`` before anything is built: an .ssp file, or a folder (osp)."""
     if fmt == "osp":
-        return check_target(out, overwrite)
+        return check_target(out, overwrite, what="export")
     if str(out).strip() == "":
         raise RunFolderError("--out: the path is empty; give the .ssp file to write, e.g. --out formation.ssp")
     if out.is_dir():

@@ -25,7 +25,7 @@ import auh_formation
 from auh_formation.files import atomic_write_text
 
 from .formation.fmu_files import check_fmu_file
-from .formation.scenario import Scenario, ScenarioError, load_scenario
+from .formation.scenario import MAX_STEPS, Scenario, ScenarioError, load_scenario
 from .formation.structure import Formation, formation
 from .master.execution import Execution, Outcome, read_descriptions
 from .master.interrupts import interrupt_requested
@@ -229,13 +229,23 @@ def run_system(path: str | Path, out_dir: str | Path | None = None, stop_time: f
     system = read_osp(path)
     h = step_size if step_size is not None else system.step_size
     stop_at = stop_time if stop_time is not None else system.end_time
-    if h is None or not h > 0:
+    step_source = "--step-size" if step_size is not None else "BaseStepSize"
+    if h is None:
         raise OspError(f"{system.source}: BaseStepSize: the file gives no step size; pass --step-size")
+    if not h > 0:
+        raise OspError(f"{system.source}: {step_source}: {h:g} s must be positive")
     if stop_at is None or not stop_at > system.start_time:
         raise OspError(f"{system.source}: EndTime: give a stop time after StartTime = {system.start_time:g} s "
                        "(--stop-time)")
-    steps = _whole(stop_at - system.start_time, h, "--stop-time")
-    every = _whole(output_interval, h, "--output-interval") if output_interval is not None else 1
+    stop_source = "--stop-time" if stop_time is not None else "EndTime"
+    span = (f"the run from StartTime = {system.start_time:g} s to {stop_at:g} s" if system.start_time
+            else f"{stop_at:g} s")
+    steps = _whole(stop_at - system.start_time, h, f"{stop_source}: {span}", step_source)
+    if steps > MAX_STEPS:
+        raise InputError(f"{stop_source}: {steps:.6g} steps of {h:g} s is more than the {MAX_STEPS} a run may have; "
+                         f"shorten the run or raise {step_source}")
+    every = (_whole(output_interval, h, f"--output-interval: {output_interval:g} s", step_source)
+             if output_interval is not None else 1)
     from .master.algorithm import FixedStepAlgorithm
 
     folder = RunFolder(out_dir if out_dir is not None else fresh_path(default_run_dir(system.source.parent.name or "system")),
@@ -257,10 +267,12 @@ def run_system(path: str | Path, out_dir: str | Path | None = None, stop_time: f
         return _publish(folder, run_dir, summary, outcome, results)
 
 
-def _whole(span: float, h: float, flag: str) -> int:
+def _whole(span: float, h: float, what: str, step_flag: str) -> int:
+    """``span / h`` steps, or :class:`InputError` starting with ``what`` (the option and its value)."""
     n = span / h
     if abs(n - round(n)) > 1e-9 * max(1.0, n) or round(n) < 1:
-        raise InputError(f"{flag}: {span:g} s is not a whole number of steps of {h:g} s")
+        raise InputError(f"{what} is not a whole number of steps of {step_flag} = {h:g} s ({n:.6g} steps); "
+                         "change one of the two")
     return round(n)
 
 

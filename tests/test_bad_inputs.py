@@ -73,6 +73,8 @@ def _plot_folders(root: Path) -> None:
         "truncated_summary": ((finished / "results.csv").read_text(), (finished / "summary.json").read_text()[:200]),
         "summary_no_agents": ((finished / "results.csv").read_text(), '{"complete": true}'),
         "no_leader_column": ("time,x\n0.0,1.0\n0.1,2.0\n", None),
+        "cut_off_row": ((finished / "results.csv").read_text()[:-40], None),
+        "system_run": ((finished / "results.csv").read_text(), '{"complete": true, "system": {"source": "x.xml"}}'),
     }
     for name, (csv, summary) in cases.items():
         folder = root / "plots" / name
@@ -167,6 +169,12 @@ SCENARIO = [  # (id, change, expected message), all through "validate"
     ("experience file missing", put("learning", "experience_file", value="no/such/{name}.json"),
      r"experience_file: no file .*no/such/port.json"),
     ("parameter table value", put("controller", "parameters", value={"beta_0": {"a": 1}}), r"controller.parameters.beta_0"),
+    ("beta_0 negative", put("controller", "parameters", value={"beta_0": -5.0}),
+     r"beta_0\[1\]: -5.0 must exceed beta_inf\[1\] = 0.03"),
+    ("parameter nan", put("controller", "parameters", value={"beta_0": float("nan")}),
+     r"controller.parameters.beta_0: must be finite, got nan"),
+    ("parameter array with inf", put("controller", "parameters", value={"K1": [5.0] * 5 + [float("inf")]}),
+     r"controller.parameters.K1: must be finite, got \[5.0, 5.0, 5.0, 5.0, 5.0, inf\]"),
     ("table_file missing", put("leader", "parameters", value={"trajectory": "table", "table_file": "no_such.csv"}),
      r"leader.parameters.table_file: no file .*no_such.csv \(relative paths are relative to the scenario file\)"),
     ("table_file not text", put("leader", "parameters", value={"trajectory": "table", "table_file": 3}),
@@ -249,7 +257,7 @@ COMMANDS = [  # (id, argv builder, exit code, expected message)
     ("export ssp --out under a file", cli("export", "{root}/good.toml", "--format", "ssp", "--out", "{root}/a_file/x.ssp"), 2,
      r"--out: .*a_file/x.ssp is under"),
     ("export osp --out a finished run", cli("export", "{root}/good.toml", "--format", "osp", "--out", "{root}/finished"), 2,
-     r"--out: .*finished already holds files"),
+     r"--out: .*finished already holds files.*when the new export has finished"),
     ("export osp --out under a file", cli("export", "{root}/good.toml", "--format", "osp", "--out", "{root}/a_file/osp"), 2,
      r"--out: .*which is a file"),
     ("export --out empty", cli("export", "{root}/good.toml", "--format", "ssp", "--out", ""), 2, r"--out: the path is empty"),
@@ -286,6 +294,9 @@ PLOTS = [  # (id, folder under the workspace, expected message), all through "pl
     ("binary results", "plots/binary_csv", r"binary_csv/results.csv: cannot read it as text"),
     ("truncated summary", "plots/truncated_summary", r"truncated_summary/summary.json: not valid JSON"),
     ("summary without agents", "plots/summary_no_agents", r"summary_no_agents/summary.json: no 'agents'"),
+    ("cut-off row", "plots/cut_off_row", r"cut_off_row/results.csv: not a results table \(row \d+ has \d+ values, the "
+     r"header \d+ columns \(a row cut off\?\)\)"),
+    ("a system structure's run", "plots/system_run", r"system_run/summary.json: a run of a system structure \(x.xml\)"),
     ("missing columns", "plots/no_leader_column", r"no_leader_column/results.csv: no column 'leader.eta_d\[1\]'"),
     ("a file", "a_file", r"a_file: no such folder"),
 ]

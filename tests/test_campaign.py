@@ -180,6 +180,9 @@ BAD_SWEEPS = [
     ("missing base file", "base='nowhere.toml'\n[[axes]]\npath='simulation.stop_time'\nvalues=[1.0]", "base: no scenario file"),
     ("not toml", "base = ", "not valid TOML"),
     ("unknown key", "{base}\nstop_time = 3\n[[axes]]\npath='simulation.stop_time'\nvalues=[1.0]", "stop_time: unknown key"),
+    ("misspelt axes", "{base}\naxis = 3", "axis: unknown key; did you mean 'axes'?"),
+    ("too many cases", "{base}\n" + "".join(f"[[axes]]\npath='agents[0].eta0[{j}]'\nvalues={list(range(10))}\n" for j in range(6)),
+     "10 x 10 x 10 x 10 x 10 x 10 = 1000000 cases (axes, then Monte Carlo runs) is more than the 100000"),
     ("nothing swept", "{base}", "axes: a sweep needs at least one"),
     ("empty values", "{base}\n[[axes]]\npath='simulation.stop_time'\nvalues=[]", "axes[0].values: expected a non-empty"),
     ("bad path", "{base}\n[[axes]]\npath='controller..Gamma'\nvalues=[1.0]", "axes[0].path"),
@@ -252,6 +255,13 @@ def test_existing_campaign_is_not_overwritten(tmp_path, capsys):
     assert main(["sweep", str(path), "--out", str(tmp_path)]) == 2
     assert "already holds a campaign; pass --resume" in capsys.readouterr().err
     assert (tmp_path / "campaign.csv").read_text() == "id,status\nc0000,ok\n"
+
+
+def test_a_folder_of_other_files_is_not_a_campaign_folder(tmp_path, capsys):
+    path = write(tmp_path, SWEEP)  # the sweep file itself is in the folder
+    assert main(["sweep", str(path), "--out", str(tmp_path)]) == 2
+    assert "already holds files that are not a campaign; give a new or empty folder" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == [path.name]
 
 
 def test_metrics_from_a_hand_made_summary():

@@ -42,3 +42,17 @@ def test_weighted_directed_graph():
     check_adjacency(A, NAMES, undirected=False)
     with pytest.raises(GraphError, match="symmetric"):
         check_adjacency(A, NAMES)
+
+
+def test_huge_weights_overflow_neither_the_check_nor_silently():
+    """Weights near the float maximum: a pair is still a connected graph (no overflow warning from
+    the reachability test), and weights whose sum into an agent overflows are refused, named."""
+    import warnings
+
+    pair = np.array([[0.0, 1e308], [1e308, 0.0]])
+    star = np.array([[0.0, 1e308, 1e308], [1e308, 0.0, 0.0], [1e308, 0.0, 0.0]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_adjacency(pair, ["a", "b"])
+        with pytest.raises(GraphError, match="the weights into 'a' sum to more than a float holds"):
+            check_adjacency(star, ["a", "b", "c"])

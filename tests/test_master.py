@@ -426,6 +426,11 @@ def test_run_command_takes_an_osp_file(fmus, tmp_path, capsys):
     (lambda r: r.find(f"{{{NS}}}Connections")[0][1].set("name", "in[3]"), "'in[3]' is not a signal"),
     (lambda r: r.find(f"{{{NS}}}Functions")[2].set("dimension", "x"), "VectorSum 'load'"),
     (lambda r: r.find(f"{{{NS}}}Simulators")[1][0][0].set("variable", "eta9"), "InitialValue 'eta9'"),
+    (lambda r: r.find(f"{{{NS}}}Functions")[2].set("inputCount", "abc"),
+     "VectorSum 'load': inputCount = 'abc' is not a whole number"),
+    (lambda r: r.find(f"{{{NS}}}Functions")[1].attrib.pop("inputCount"), "Sum 'yaw': inputCount: required"),
+    (lambda r: r.find(f"{{{NS}}}Simulators")[1][0][1][0].__setattr__("tag", f"{{{NS}}}Real"),
+     "InitialValue 'substeps' is an Integer variable of its FMU, given as <Real>; write <Integer"),
 ])
 @pytest.mark.fmu
 def test_bad_osp_files_are_refused_naming_the_element(fmus, tmp_path, change, message):
@@ -436,6 +441,34 @@ def test_bad_osp_files_are_refused_naming_the_element(fmus, tmp_path, change, me
     with pytest.raises(OspError, match=message.replace("[", r"\[").replace("]", r"\]")):
         read_osp(path)
     assert main(["run", str(path), "--out", str(tmp_path / "x")]) == 2
+
+
+def _set_text(tag, text):
+    return lambda r: r.find(f"{{{NS}}}{tag}").__setattr__("text", text)
+
+
+@pytest.mark.parametrize("change, argv, message", [
+    (_set_text("BaseStepSize", "-0.01"), [], "BaseStepSize: -0.01 s must be positive"),
+    (_set_text("BaseStepSize", "nan"), [], "BaseStepSize: 'nan' must be a finite number of seconds"),
+    (_set_text("StartTime", "nan"), [], "StartTime: 'nan' must be a finite number of seconds"),
+    (None, ["--stop-time", "0.5", "--step-size", "0.003"],
+     "--stop-time: 0.5 s is not a whole number of steps of --step-size = 0.003 s (166.667 steps)"),
+    (None, ["--step-size", "0.007"], "EndTime: 3 s is not a whole number of steps of --step-size = 0.007 s"),
+    (_set_text("StartTime", "1.0"), ["--step-size", "0.003"],
+     "EndTime: the run from StartTime = 1 s to 3 s is not a whole number of steps of --step-size = 0.003 s"),
+    (None, ["--stop-time", "1e300"], "--stop-time: 1e+302 steps of 0.01 s is more than the 100000000"),
+])
+@pytest.mark.fmu
+def test_bad_osp_times_name_where_they_came_from(fmus, tmp_path, capsys, change, argv, message):
+    path = _one_plant_system(tmp_path, fmus)
+    if change is not None:
+        tree = etree.parse(str(path))
+        change(tree.getroot())
+        tree.write(str(path))
+    assert main(["run", str(path), "--out", str(tmp_path / "x"), *argv]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err and len(err) < 400
+    assert not (tmp_path / "x").exists()
 
 
 def test_a_non_xml_file_is_bad_input(tmp_path, capsys):

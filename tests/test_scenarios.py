@@ -140,3 +140,17 @@ def test_an_fmu_without_a_binary_for_this_platform_is_bad_input(tmp_path, capsys
     assert main(["validate", path]) == 2
     err = capsys.readouterr().err
     assert "no binary for this platform" in err and str(broken) in err and "Traceback" not in err  # the user's FMU
+
+
+def test_a_scenario_and_a_sweep_saved_with_a_byte_order_mark_read_as_without(tmp_path):
+    """Some Windows editors start a UTF-8 file with a BOM, which TOML itself does not allow."""
+    from orchestrator.campaigns.sweep_file import load_sweep
+    from orchestrator.formation.scenario import load_scenario
+
+    with_bom = tmp_path / "paper_lozenge.toml"
+    with_bom.write_bytes(b"\xef\xbb\xbf" + PAPER.read_bytes())
+    assert load_scenario(with_bom).raw == load_scenario(PAPER).raw
+    sweep = tmp_path / "s.toml"
+    sweep.write_bytes(b"\xef\xbb\xbf" + f'base = "{PAPER}"\n[[axes]]\npath = "controller.parameters.Gamma"\n'
+                      "values = [0.1]\n".encode())
+    assert load_sweep(sweep).base == PAPER.resolve()

@@ -304,6 +304,8 @@ def _open_out_dir(out: Path, plan: Plan, resume: bool) -> dict[str, dict]:
     if not resume:
         if state_file.exists() or (out / "campaign.csv").exists():
             raise SweepError(f"--out: {out} already holds a campaign; pass --resume to finish it or choose another --out")
+        if out.is_dir() and any(out.iterdir()):
+            raise SweepError(f"--out: {out} already holds files that are not a campaign; give a new or empty folder")
         return {}
     if not state_file.is_file():
         raise SweepError(f"--resume: {out} holds no campaign ({STATE_FILE} missing); run without --resume first")

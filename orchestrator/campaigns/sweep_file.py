@@ -35,10 +35,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ..formation.scenario import ScenarioError, folder_name_problem, parse_path
+from ..formation.scenario import ScenarioError, did_you_mean, folder_name_problem, parse_path
 
 DISTRIBUTIONS = {"uniform": ("low", "high"), "normal": ("mean", "std"), "choice": ("values",)}
 MODES = ("set", "add")
+#: cases of one campaign: each is validated before any runs, and a row of campaign.csv rewritten per case
+MAX_CASES = 100_000
 TOP_KEYS = ("base", "name", "seed", "overrides", "axes", "monte_carlo")
 
 
@@ -100,7 +102,7 @@ def load_sweep(path: str | Path) -> Sweep:
     path = Path(path)
     try:
         data = path.read_bytes()
-        raw = tomllib.loads(data.decode())
+        raw = tomllib.loads(data.decode("utf-8-sig"))  # (a BOM is skipped)
     except FileNotFoundError:
         raise SweepError(f"{path}: no such sweep file") from None
     except OSError as err:
@@ -155,6 +157,10 @@ def parse_sweep(raw: dict, source: Path, digest: str) -> Sweep:
             raise SweepError(f"{where}: overrides.{p!r}: also an axis or a draw; give it in one place")
     if not axes and not draws:
         raise SweepError(f"{where}: axes: a sweep needs at least one [[axes]] entry or a [monte_carlo] table")
+    sizes = [len(a.values) for a in axes] + ([runs] if runs else [])
+    if math.prod(sizes) > MAX_CASES:
+        raise SweepError(f"{where}: {' x '.join(map(str, sizes))} = {math.prod(sizes)} cases (axes, then Monte Carlo "
+                         f"runs) is more than the {MAX_CASES} a campaign may have; split it into several sweeps")
     return Sweep(source, name, base, seed, dict(overrides), axes, runs, draws, digest)
 
 
@@ -223,7 +229,8 @@ def _array_of_tables(table: dict, key: str, where: str, prefix: str = "") -> lis
 def _unknown(table: dict, known, where: str, prefix: str) -> None:
     for key in table:
         if key not in known:
-            raise SweepError(f"{where}: {prefix}{key}: unknown key (known keys here: {', '.join(known)})")
+            raise SweepError(f"{where}: {prefix}{key}: unknown key{did_you_mean(key, known)} "
+                             f"(known keys here: {', '.join(known)})")
 
 
 def _path(value, where: str, field: str) -> str:

@@ -44,6 +44,11 @@ def check_adjacency(A: np.ndarray, names: list[str], undirected: bool = True, fi
         raise GraphError(f"{field}: must be {n} x {n} (one row and column per agent), got {A.shape[0]} x {A.shape[1] if A.ndim > 1 else 0}")
     if not np.all(np.isfinite(A)) or np.any(A < 0):
         raise GraphError(f"{field}: entries must be finite and >= 0")
+    with np.errstate(over="ignore"):
+        degree = A.sum(axis=1)
+    if not np.all(np.isfinite(degree)):
+        i = int(np.flatnonzero(~np.isfinite(degree))[0])
+        raise GraphError(f"{field}: the weights into {names[i]!r} sum to more than a float holds; use weights of order 1")
     diag = np.flatnonzero(np.diag(A))
     if diag.size:
         raise GraphError(f"{field}[{diag[0]}][{diag[0]}]: self-loop at {names[diag[0]]!r}; the diagonal must be 0")
@@ -66,7 +71,7 @@ def unreachable(A: np.ndarray) -> list[int]:
     n = A.shape[0]
     seen = {0}
     frontier = [0]
-    S = (A + A.T) > 0
+    S = (A > 0) | (A.T > 0)  # (not A + A.T > 0: a sum of two huge weights overflows)
     while frontier:
         i = frontier.pop()
         for k in np.flatnonzero(S[i]):

@@ -285,7 +285,7 @@ def load_scenario(path: str | Path) -> Scenario:
     if path.is_dir():
         raise ScenarioError(f"{path}: is a folder; give the path of a scenario .toml file")
     try:
-        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+        raw = tomllib.loads(path.read_text(encoding="utf-8-sig"))  # (a BOM, as some Windows editors write, is skipped)
     except FileNotFoundError:
         raise ScenarioError(f"{path}: no such scenario file") from None
     except UnicodeDecodeError as err:
@@ -330,7 +330,7 @@ def parse_scenario(raw: dict, source: Path | None = None) -> Scenario:
         raise sim.error("algorithm", f"{algorithm!r} is not one of {', '.join(ALGORITHMS)}")
     steps = round((stop - start) / h)
     if steps > MAX_STEPS:
-        raise sim.error("stop_time", f"(stop_time - start_time) / step_size = {steps} steps is more than the "
+        raise sim.error("stop_time", f"(stop_time - start_time) / step_size = {steps:.6g} steps is more than the "
                                      f"{MAX_STEPS} a run may have; shorten the run or raise step_size")
     workers = sim.get("workers", float, 1.0)
     master_agents = sim.get("master_agents", float, None)
@@ -509,6 +509,8 @@ def _parameters(table: _Table, key: str) -> dict:
     params = table.get(key, dict, {})
     for name, value in params.items():
         if not _is_parameter_value(value):
+            if _has_non_finite(value):
+                raise table.error(f"{key}.{name}", f"must be finite, got {value!r}")
             raise table.error(f"{key}.{name}", f"expected a number, boolean, string or array of numbers, got {value!r}")
     return dict(params)
 
@@ -519,6 +521,13 @@ def _is_parameter_value(value) -> bool:
     if isinstance(value, list):
         return all(_is_parameter_value(v) and not isinstance(v, (str, bool)) for v in value)
     return False
+
+
+def _has_non_finite(value) -> bool:
+    """Whether ``value`` is, or an array of it holds, a float NaN or infinity (TOML's nan, inf)."""
+    if isinstance(value, list):
+        return any(_has_non_finite(v) for v in value)
+    return isinstance(value, float) and not math.isfinite(value)
 
 
 def _resolve_table_file(leader: dict, builtin: bool, base: Path, label: str) -> None:

@@ -262,6 +262,8 @@ class Formation:
             if not execution.has(agent.controller, "beta_0[1]"):
                 continue
             beta_0 = np.array([execution.value(agent.controller, f"beta_0[{j + 1}]") for j in range(DOF)])
+            if not np.all(beta_0 > 0.0):  # no funnel: the controller says what is wrong with its parameters
+                execution.leave_initialization([agent.controller])
             t0 = execution.start_time  # the inputs as just set from the plant and the leader (read back)
             eta = execution.block(agent.controller, vector("eta")).get(t0)
             eta_d = execution.block(agent.controller, vector("eta_d")).get(t0)

@@ -256,6 +256,8 @@ class ExecutionBase:
             self._start_run()
             wall0 = wallclock.perf_counter()  # the data paths are complete: the stepping loop's clock
             self._observe(0, algorithm.start)
+            if progress is not None:
+                progress(0, algorithm.start)  # (a progress line's clock starts with the stepping's)
             for k in range(steps):
                 if stop is not None and stop():
                     raise KeyboardInterrupt

@@ -11,6 +11,7 @@ namespaces are OSP's.
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -61,6 +62,17 @@ def _fmu_path(base: Path, source: str) -> Path:
     if url.scheme and len(url.scheme) > 1:
         raise OspError(f"{base / FILE}: Simulator source {source!r}: only local FMU files are supported")
     return (base / unquote(source)).resolve()
+
+
+def _whole_attribute(element, attribute: str) -> int:
+    """A function's whole-number attribute (``inputCount``, ``dimension``); ValueError naming it."""
+    text = element.get(attribute)
+    if text is None:
+        raise ValueError(f"{attribute}: required")
+    try:
+        return int(text)
+    except ValueError:
+        raise ValueError(f"{attribute} = {text!r} is not a whole number") from None
 
 
 def _value(element, where: str):
@@ -139,15 +151,18 @@ def read_osp(path: str | Path) -> OspSystem:
         if element is None or element.text is None:
             return default
         try:
-            return float(element.text)
+            value = float(element.text)
         except ValueError:
             raise OspError(f"{path}: {tag}: {element.text!r} is not a number") from None
+        if not math.isfinite(value):
+            raise OspError(f"{path}: {tag}: {element.text.strip()!r} must be a finite number of seconds")
+        return value
 
     algorithm = (root.findtext(_q("Algorithm")) or "fixedStep").strip()
     if algorithm != "fixedStep":
         raise OspError(f"{path}: Algorithm: {algorithm!r} is not supported; this master runs fixedStep systems")
 
-    simulators, fmus = [], {}
+    simulators, fmus, kinds = [], {}, {}  # kinds: the element type of each InitialValue
     for element in root.iterfind(f"{_q('Simulators')}/{_q('Simulator')}"):
         name, source = element.get("name"), element.get("source")
         where = f"{path}: Simulator {name!r}"
@@ -164,6 +179,7 @@ def read_osp(path: str | Path) -> OspSystem:
             if len(children) != 1:
                 raise OspError(f"{where}: InitialValue {iv.get('variable')!r} needs one Real/Integer/Boolean/String")
             values[iv.get("variable")] = _value(children[0], f"{where}: InitialValue {iv.get('variable')!r}")
+            kinds[(name, iv.get("variable"))] = children[0].tag.split("}")[-1]
         simulators.append(Simulator(name, fmu, values))
         fmus[name] = fmu
     if not simulators:
@@ -178,6 +194,12 @@ def read_osp(path: str | Path) -> OspSystem:
         unknown = [v for v in s.initial_values if v not in variables[s.name]]
         if unknown:
             raise OspError(f"{path}: Simulator {s.name!r}: InitialValue {unknown[0]!r} is not a variable of its FMU")
+        for v in s.initial_values:
+            declared, given = variables[s.name][v].type, kinds[(s.name, v)]
+            if given != declared and not (declared == "Real" and given == "Integer"):
+                article = "an" if declared[0] in "AEIOU" else "a"
+                raise OspError(f"{path}: Simulator {s.name!r}: InitialValue {v!r} is {article} {declared} variable "
+                               f"of its FMU, given as <{given}>; write <{declared} value=\"...\"/>")
 
     functions = {}
     for element in root.iterfind(f"{_q('Functions')}/*"):
@@ -187,9 +209,10 @@ def read_osp(path: str | Path) -> OspSystem:
                 functions[name] = LinearTransformation(name, float(element.get("factor", 1.0)),
                                                        float(element.get("offset", 0.0)))
             elif kind == "Sum":
-                functions[name] = Sum(name, int(element.get("inputCount")))
+                functions[name] = Sum(name, _whole_attribute(element, "inputCount"))
             elif kind == "VectorSum":
-                functions[name] = VectorSum(name, int(element.get("inputCount")), int(element.get("dimension")))
+                functions[name] = VectorSum(name, _whole_attribute(element, "inputCount"),
+                                            _whole_attribute(element, "dimension"))
             else:
                 raise OspError(f"{path}: function {kind} {name!r} is not one of LinearTransformation, Sum, VectorSum")
         except (TypeError, ValueError) as err:

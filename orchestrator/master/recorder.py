@@ -151,8 +151,16 @@ class Recorder:
 
 
 def read_table(path: Path) -> dict[str, np.ndarray]:
-    """A results table as ``{column: array}``."""
+    """A results table as ``{column: array}``; ValueError naming the first row that does not fit."""
     with open(path) as f:
         header = f.readline().strip().split(",")
-    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    try:
+        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    except ValueError:
+        with open(path) as f:
+            for row, line in enumerate(f):
+                if row and line.strip() and len(line.split(",")) != len(header):
+                    raise ValueError(f"row {row} has {len(line.split(','))} values, the header {len(header)} "
+                                     "columns (a row cut off?)") from None
+        raise
     return {name: data[:, i] for i, name in enumerate(header)}

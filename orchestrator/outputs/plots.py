@@ -117,6 +117,9 @@ def _read_summary(path: Path) -> dict:
         raise PlotInputError(f"{path}: not valid JSON ({err}; truncated?); run the scenario again, or delete "
                              "summary.json to plot the table alone") from None
     agents = summary.get("agents") if isinstance(summary, dict) else None
+    if agents is None and isinstance(summary, dict) and "system" in summary:
+        raise PlotInputError(f"{path}: a run of a system structure ({summary['system'].get('source')}), not of a "
+                             "formation scenario: plot draws a formation's figures; results.csv holds every output")
     if not isinstance(agents, dict) or not all(
         isinstance(a, dict) and isinstance(a.get("offset"), list) and len(a["offset"]) == 6 for a in agents.values()
     ):

@@ -50,7 +50,7 @@ def check_folder(folder: str | Path, flag: str = "--out", create: bool = False) 
     return folder
 
 
-def check_target(target: str | Path, overwrite: bool = False, flag: str = "--out") -> Path:
+def check_target(target: str | Path, overwrite: bool = False, flag: str = "--out", what: str = "run") -> Path:
     """The run folder ``target`` as a Path, or :class:`RunFolderError` if it cannot be one.
 
     Parameters
@@ -61,11 +61,13 @@ def check_target(target: str | Path, overwrite: bool = False, flag: str = "--out
         Allow replacing an existing non-empty folder (at the end of the new run).
     flag : str
         The command-line flag or API argument named in error messages.
+    what : str
+        What will fill the folder ("run", "export"), named in error messages.
     """
     target = check_folder(target, flag)
     if target.is_dir() and any(target.iterdir()) and not overwrite:
         raise RunFolderError(f"{flag}: {target} already holds files; give a new folder, or add "
-                             "--overwrite to replace it when the new run has finished")
+                             f"--overwrite to replace it when the new {what} has finished")
     return target
 
 

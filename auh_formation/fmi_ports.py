@@ -22,8 +22,10 @@ from __future__ import annotations
 
 import copy
 import enum
+import functools
 import io
 import json
+import math
 import types
 import zipfile
 import weakref
@@ -199,6 +201,27 @@ class _Element(UnitReal):
         return lambda v: array.__setitem__(i, v)
 
 
+def describe(var, vr: int) -> str:
+    """A variable for a message: ``the Integer output 'mode' (valueReference 37)``, or that none has ``vr``."""
+    if var is None:
+        return f"valueReference {vr} (no variable has it)"
+    kind = next((k.__name__ for k in (Real, Integer, Boolean, String) if isinstance(var, k)), type(var).__name__)
+    return f"the {kind} {var.causality.name} {var.name!r} (valueReference {vr})"
+
+
+def refuse_setting(slave, var) -> None:
+    """:func:`fail` unless FMI 2.0 lets a host set ``var`` now: an input any time, a (fixed) parameter
+    before fmi2ExitInitializationMode, nothing else (sec. 2.2.7, Table 2.2)."""
+    causality = var.causality
+    if causality == INPUT or (causality == PARAMETER and not slave.initialized):
+        return
+    if causality == PARAMETER:
+        fail(slave, f"{slave.instance_name}: {var.name} is a fixed parameter: set it before "
+                    "fmi2ExitInitializationMode, it cannot change during a run", TypeError)
+    fail(slave, f"{slave.instance_name}: {var.name} is {'an' if causality.name[0] in 'aeiou' else 'a'} "
+                f"{causality.name}: only inputs and parameters can be set", TypeError)
+
+
 def _variability(causality: Fmi2Causality) -> Fmi2Variability:
     return Fmi2Variability.fixed if causality == PARAMETER else Fmi2Variability.continuous
 
@@ -215,7 +238,7 @@ class PortMap:
 
     def __init__(self, slave):
         self.slave = slave
-        self._blocks: dict[int, tuple[list[int], np.ndarray, object, bool]] = {}  # refs, array, refresh, settable
+        self._blocks: dict[int, tuple[list[int], np.ndarray, object, Fmi2Causality]] = {}  # refs, array, refresh, causality
         self._plans: dict[tuple[int, ...], list | None] = {}  # value-reference list -> whole blocks, or None
         self._arrays: dict[str, np.ndarray] = {}
         self._parameters: list[str] = []
@@ -262,7 +285,7 @@ class PortMap:
         # what Fmi2Slave.register_variable does for a variable that brings its getter and setter (its
         # search for a setter among the slave's attributes finds none for an element name)
         variables.update((first + i, _Element(family, i)) for i in range(n))
-        self._blocks[first] = (list(range(first, first + n)), array, refresh, causality != OUTPUT)
+        self._blocks[first] = (list(range(first, first + n)), array, refresh, causality)
         self._arrays[name] = array
         if causality == PARAMETER:
             self._parameters.append(name)
@@ -334,15 +357,16 @@ class PortMap:
         variables = self.slave.vars
         out = []
         for vr in vrs:
-            var = variables[vr]
+            var = variables.get(vr)
             if not isinstance(var, Real):
-                fail(self.slave, f"variable with valueReference={vr} is not of type Real", TypeError)
+                fail(self.slave, f"{self.slave.instance_name}: {describe(var, vr)} is not a Real", TypeError)
             out.append(float(var.getter()))
         return out
 
     def set_real(self, vrs: list[int], values: list[float]) -> None:
         plan = self._plan(vrs)
-        if plan is not None and all(block[3] for block in plan):  # else: per value, which names the output
+        settable = (INPUT,) if self.slave.initialized else (INPUT, PARAMETER)
+        if plan is not None and all(block[3] in settable for block in plan):  # else: per value, naming a refusal
             pos = 0
             for refs, array, _, _ in plan:
                 array[:] = values[pos:pos + len(refs)]
@@ -350,9 +374,10 @@ class PortMap:
             return
         variables = self.slave.vars
         for vr, value in zip(vrs, values):
-            var = variables[vr]
-            if not isinstance(var, Real) or var.setter is None:
-                fail(self.slave, f"variable with valueReference={vr} is not a settable Real", TypeError)
+            var = variables.get(vr)
+            if not isinstance(var, Real):
+                fail(self.slave, f"{self.slave.instance_name}: {describe(var, vr)} is not a Real", TypeError)
+            refuse_setting(self.slave, var)
             var.setter(value)
 
     # -- FMU state ----------------------------------------------------------------
@@ -561,6 +586,69 @@ def _len(value) -> str:
     return str(len(value)) if hasattr(value, "__len__") else "?"
 
 
+#: how far fmi2DoStep's currentCommunicationPoint may be from the time the slave reached, in step sizes
+#: (a master that adds up its steps drifts by rounding: 1e-13 s in 20,000 steps of 0.01 s)
+TIME_TOLERANCE = 1e-6
+
+
+def _step_problem(slave, current_time: float, step_size: float) -> str | None:
+    """Why fmi2DoStep(current_time, step_size) cannot be taken, or None (FMI 2.0, sec. 4.2.2)."""
+    if not slave.initialized:
+        return "fmi2DoStep before fmi2ExitInitializationMode (or after restoring a state taken before it)"
+    if not 0.0 < step_size < math.inf:
+        return f"communicationStepSize = {step_size!r} s must be a positive finite number"
+    if not abs(current_time - slave.time) <= TIME_TOLERANCE * step_size:
+        return (f"currentCommunicationPoint = {current_time!r} s, but the last step ended at t = {slave.time!r} s "
+                "(restore an FMU state to step from another time)")
+    return None
+
+
+def _checked_step(do_step):
+    """``do_step`` behind :func:`_step_problem`, returning False (fmi2Discard) with the reason logged for
+    any exception instead of letting one reach pythonfmu's C++ layer (see :func:`fail`)."""
+    @functools.wraps(do_step)
+    def step(self, current_time, step_size):
+        if not (self.initialized and 0.0 < step_size < math.inf
+                and abs(current_time - self.time) <= TIME_TOLERANCE * step_size):  # (inline: every step)
+            self.log(f"{self.instance_name}: {_step_problem(self, current_time, step_size)}; the step was not taken",
+                     Fmi2Status.error)
+            return False
+        try:
+            return do_step(self, current_time, step_size)
+        except Exception as err:
+            if not getattr(err, "reported", False):  # (fail() logged it already)
+                self.log(f"{self.instance_name}: step from t = {current_time:.6g} s failed: {type(err).__name__}: "
+                         f"{err}", Fmi2Status.error)
+            return False
+    return step
+
+
+def _guarded(method, call: str):
+    """``method`` letting an exception out only through :func:`fail` (naming ``call``)."""
+    @functools.wraps(method)
+    def guarded(self, *args, **kwargs):
+        try:
+            return method(self, *args, **kwargs)
+        except Exception as err:
+            _reported(self, call, err)
+    return guarded
+
+
+def _initializing(exit_initialization_mode):
+    """``exit_initialization_mode`` that marks the slave initialized once it succeeded."""
+    @functools.wraps(exit_initialization_mode)
+    def exit(self):
+        exit_initialization_mode(self)
+        self.initialized = True
+    return exit
+
+
+#: the slave methods pythonfmu calls, with their FMI names: wrapped in every PortSlave subclass
+_ENTRY_POINTS = {"setup_experiment": "fmi2SetupExperiment", "enter_initialization_mode": "fmi2EnterInitializationMode",
+                 "exit_initialization_mode": "fmi2ExitInitializationMode", "terminate": "fmi2Terminate",
+                 "_get_fmu_state": "fmi2GetFMUstate", "_set_fmu_state": "fmi2SetFMUstate"}
+
+
 class PortSlave(Fmi2Slave):
     """A pythonfmu slave whose variables live in a :class:`PortMap`.
 
@@ -571,10 +659,24 @@ class PortSlave(Fmi2Slave):
 
     state_attributes: tuple[str, ...] = ()
 
+    def __init_subclass__(cls, **kwargs):
+        # each FMI entry point a subclass defines is guarded: no exception reaches pythonfmu's C++ layer
+        # but through fail(), and fmi2DoStep checks its arguments first (the FMUs' own do_step stays short)
+        super().__init_subclass__(**kwargs)
+        own = cls.__dict__
+        if "do_step" in own:
+            cls.do_step = _checked_step(own["do_step"])
+        if "exit_initialization_mode" in own:
+            cls.exit_initialization_mode = _initializing(own["exit_initialization_mode"])
+        for name, call in _ENTRY_POINTS.items():
+            if name in own:
+                setattr(cls, name, _guarded(getattr(cls, name), call))
+
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self.ports = PortMap(self)
         self.time = 0.0
+        self.initialized = False  # fmi2ExitInitializationMode succeeded (part of the FMU state)
         self._getters: dict[tuple, list] = {}  # (variable class, value references) -> getters
         _LIVE.add(self)
 
@@ -616,7 +718,8 @@ class PortSlave(Fmi2Slave):
         """The variable ``vr`` if it is a ``kind`` (pythonfmu's variable class), else :func:`fail`."""
         var = self.vars.get(vr)
         if not isinstance(var, kind):
-            fail(self, f"{self.instance_name}: no {kind.__name__} variable with valueReference={vr}", TypeError)
+            fail(self, f"{self.instance_name}: {describe(var, vr)} is not {'an' if kind is Integer else 'a'} "
+                       f"{kind.__name__}", TypeError)
         return var
 
     def set_integer(self, vrs, values):
@@ -637,6 +740,7 @@ class PortSlave(Fmi2Slave):
 
     def _settable(self, vr: int, kind: type):
         var = self._variable(vr, kind)
+        refuse_setting(self, var)
         if var.setter is None:
             fail(self, f"{self.instance_name}: the {kind.__name__} variable {var.name} cannot be set", TypeError)
         return var
@@ -644,8 +748,11 @@ class PortSlave(Fmi2Slave):
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
         self.time = start_time
 
+    def exit_initialization_mode(self):
+        self.initialized = True
+
     def _get_fmu_state(self):
-        return self.ports.get_state(("time",) + self.state_attributes)
+        return self.ports.get_state(("time", "initialized") + self.state_attributes)
 
     def _set_fmu_state(self, state):
         if isinstance(state, SerializedState):  # from bytes: checked against this instance first
@@ -654,6 +761,10 @@ class PortSlave(Fmi2Slave):
             except StateError as err:
                 fail(self, f"{self.instance_name}: fmi2SetFMUstate: the deserialised state does not fit: {err}", StateError)
         self.ports.set_state(state)
+
+    setup_experiment = _guarded(setup_experiment, "fmi2SetupExperiment")
+    _get_fmu_state = _guarded(_get_fmu_state, "fmi2GetFMUstate")
+    _set_fmu_state = _guarded(_set_fmu_state, "fmi2SetFMUstate")
 
     _fmu_state_to_bytes = staticmethod(serialize)
 

@@ -308,6 +308,11 @@ def compile_rhs(forces, M_inv_flat, k_u: float, theta_limit: float, fold: bool =
                             _NAMESPACE)
 
 
+#: RK4 sub-steps per communication step: beyond this a step is better made shorter by the host (a
+#: doStep of 10^9 sub-steps ran for minutes)
+MAX_SUBSTEPS = 10_000
+
+
 def plant_from_parameters(p) -> tuple[PlantModel, np.ndarray, int]:
     """``(model, x0, substeps)`` from the plant FMU's parameters grouped by name.
 
@@ -321,8 +326,9 @@ def plant_from_parameters(p) -> tuple[PlantModel, np.ndarray, int]:
                       for f in fields(Vehicle)}
     substeps, theta_limit = int(p["substeps"]), float(p["theta_limit"])
     x0 = np.concatenate([np.asarray(p["eta0"], float), np.asarray(p["nu0"], float)])
-    if substeps < 1:
-        raise ParameterError(f"substeps: {substeps} must be >= 1")
+    if not 1 <= substeps <= MAX_SUBSTEPS:
+        raise ParameterError(f"substeps: {substeps} must be a whole number from 1 to {MAX_SUBSTEPS} "
+                             "(RK4 steps per communication step; shorten the step size instead)")
     if not 0.0 < theta_limit < np.pi / 2:
         raise ParameterError(f"theta_limit: {theta_limit} rad must lie in (0, pi/2)")
     if not np.all(np.isfinite(x0)):

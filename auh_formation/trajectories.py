@@ -175,6 +175,15 @@ def trajectory_from_parameters(p, resources: str | Path | None = None):
         omega = float(p["omega"])
         if not math.isfinite(omega) or omega == 0.0:
             raise TrajectoryError(f"omega: {omega} rad/s must be finite and non-zero")
+        for name in ("centre", "sin_amplitude", "cos_amplitude", "phi", "theta", "psi_0", "psi_rate"):
+            values = np.atleast_1d(np.asarray(p[name], float))
+            if not np.all(np.isfinite(values)):
+                j = int(np.flatnonzero(~np.isfinite(values))[0])
+                raise TrajectoryError(f"{name}{f'[{j + 1}]' if values.size > 1 else ''}: {values[j]} must be finite")
+        amplitude = sum(np.abs(np.asarray(p[name], float)).sum() for name in ("sin_amplitude", "cos_amplitude"))
+        if not math.isfinite(omega * omega * amplitude):  # eta_d_ddot = -omega^2 (amplitudes) would overflow
+            raise TrajectoryError(f"omega: {omega} rad/s makes the acceleration omega^2 x amplitude overflow; "
+                                  "use a realistic orbit frequency")
         return Orbit(np.array(p["centre"], float), np.array(p["sin_amplitude"], float), np.array(p["cos_amplitude"], float),
                      omega, float(p["phi"]), float(p["theta"]), float(p["psi_0"]), float(p["psi_rate"]))
     if kind == "table":

@@ -129,7 +129,7 @@ def test_setting_outputs_with_inputs_is_refused(instance):
     inst = instance("formation_controller")
     with pytest.raises(Exception):
         inst.fmu.setReal(refs(inst, names_of("eta_d", "tau")), [0.0] * 12)
-    assert any("not a settable Real" in text for _, text in inst.messages), inst.messages
+    assert any("tau[1] is an output: only inputs and parameters can be set" in text for _, text in inst.messages), inst.messages
 
 
 @pytest.mark.fmu

@@ -1097,16 +1097,22 @@ def test_a_structure_s_functions_serve_one_parallel_execution_at_a_time():
     from orchestrator.master.slave import SimulationError
 
     form = prepare(ring(4, 2, stop_time=0.1))
+    refused = []
+
+    def open_a_second(k, t):  # between the first one's steps 1 and 2, while its ports are placed
+        if k == 1:
+            with execution_of(form) as second:
+                second.initialize()
+                with pytest.raises(StructureError, match="weight_exchange: its ports are in the shared memory .+ of "
+                                                         "another parallel execution; close that one first"):
+                    second.run(2)
+            refused.append(t)
+
     with execution_of(form) as first:
         first.initialize()
         watcher = first.block("auh1_plant", ["eta[1]"])  # a worker's block, read through shared memory
-        assert first.run(2).completed
-        with execution_of(form) as second:
-            second.initialize()
-            with pytest.raises(StructureError, match="weight_exchange: its ports are in the shared memory .+ of "
-                                                     "another parallel execution; close that one first"):
-                second.run(2)
-        assert first.run(2).completed  # the first one's ports are where its workers write them
+        assert first.run(4, progress=open_a_second).completed  # its ports stayed where its workers write them
+        assert refused == [0.01]
     with pytest.raises(SimulationError, match="its execution is closed"):
         watcher.get(0.02)  # no read of unmapped memory
     assert_no_workers_left()

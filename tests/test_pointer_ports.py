@@ -375,7 +375,8 @@ def test_a_refused_accessor_call_is_an_error_that_keeps_the_slave_class_alive(fm
     slave = controller(fmus, f"refused_{call}")
     try:
         assert _wrong_call(slave, call) > 1
-        assert any("valueReference" in m or "cannot be set" in m for _, m in slave.messages), slave.messages
+        assert any("valueReference" in m or "only inputs and parameters can be set" in m for _, m in slave.messages), \
+            slave.messages
     finally:
         slave.close()
     gc.collect()

@@ -30,6 +30,7 @@ With event triggering on (``trigger_abs`` or ``trigger_rel`` > 0) the ``W_hat`` 
 carry the last broadcast weights ``W_b`` (:mod:`auh_formation.broadcast`).
 """
 
+import math
 from dataclasses import fields, replace
 
 import numpy as np
@@ -106,9 +107,12 @@ class FormationController(PortSlave):
         ports.scalar("experience_out", "", PARAMETER, None, "where to write W_bar when the learning window closes ('' = do not write)")
         for name, (unit, text) in TRIGGER_INFO.items():
             ports.scalar(name, 0.0, PARAMETER, unit, text)
-        self.eta = ports.vector("eta", np.zeros(6), INPUT, POSE_UNITS, "measured pose of this AUH", DOF_NAMES)
-        self.eta_d = ports.vector("eta_d", np.zeros(6), INPUT, POSE_UNITS, "leader pose", DOF_NAMES)
-        self.eta_d_dot = ports.vector("eta_d_dot", np.zeros(6), INPUT, VELOCITY_UNITS, "leader pose rate", DOF_NAMES)
+        self._signals = signals = np.zeros(18)  # the three signal inputs in one array: one test of them a step
+        self.eta = ports.vector("eta", np.zeros(6), INPUT, POSE_UNITS, "measured pose of this AUH", DOF_NAMES,
+                                out=signals[:6])
+        self.eta_d = ports.vector("eta_d", np.zeros(6), INPUT, POSE_UNITS, "leader pose", DOF_NAMES, out=signals[6:12])
+        self.eta_d_dot = ports.vector("eta_d_dot", np.zeros(6), INPUT, VELOCITY_UNITS, "leader pose rate", DOF_NAMES,
+                                      out=signals[12:])
         ports.scalar("degree", 0.0, INPUT, "1", "sum_k a_ik: number (weight) of this AUH's neighbours")
         self.W_sum = ports.vector("W_sum", np.zeros((6, nodes)), INPUT, None,
                                   "neighbour sum sum_k a_ik W_hat_k (sub-network j, node k)").reshape(6, nodes)
@@ -173,6 +177,11 @@ class FormationController(PortSlave):
             self.eta_pointer.read()
             shared = self.W_sum_pointer.view()  # the master's buffer, or None: the Real ports
             W_sum = self.W_sum if shared is None else shared.reshape(self.W_sum.shape)
+            problem = self._input_problem(W_sum, was_adapting == MODE_ADAPTIVE)
+            if problem is not None:
+                self.log(f"{self.instance_name}: {problem} at t = {current_time:.6g} s; the step was not taken",
+                         Fmi2Status.error)
+                return False
             tau = core.step(current_time, step_size, self.eta, self.eta_d, self.eta_d_dot, W_sum, self.degree)
         except Exception as err:  # never let an exception reach pythonfmu's C++ layer
             self.log(f"{self.instance_name}: step from t = {current_time:.6g} s was not taken: {err}", Fmi2Status.error)
@@ -194,6 +203,27 @@ class FormationController(PortSlave):
         if core.mode != was_adapting:
             return self._on_switch()
         return True
+
+    def _input_problem(self, W_sum, adapting: bool) -> str | None:
+        """The first input that is not finite, named, or None; the neighbour sums only while ``adapting``
+        (the only mode that reads them). A sum tests the signals, a dot product the 1,200 sums (0.6 us, no
+        overflow warning); a sum or a square of finite values that overflows only sends the test to the
+        exact path."""
+        flat = W_sum.reshape(-1)
+        if math.isfinite(sum(self._signals.tolist()) + self.degree) and (
+                not adapting or math.isfinite(np.dot(flat, flat))):
+            return None
+        for name, value in (("eta", self.eta), ("eta_d", self.eta_d), ("eta_d_dot", self.eta_d_dot)):
+            bad = np.flatnonzero(~np.isfinite(value))
+            if bad.size:
+                return f"input {name}[{bad[0] + 1}] = {value[bad[0]]} is not finite"
+        if not math.isfinite(self.degree):
+            return f"input degree = {self.degree} is not finite"
+        bad = np.argwhere(~np.isfinite(W_sum))
+        if bad.size and adapting:
+            j, k = bad[0]
+            return f"input W_sum[{j + 1},{k + 1}] = {W_sum[j, k]} is not finite"
+        return None
 
     def _on_switch(self) -> bool:
         self.log(f"{self.instance_name}: learning window closed, experience mode from t = {self.core.switch_time:.6g} s")

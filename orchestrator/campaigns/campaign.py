@@ -446,6 +446,8 @@ def engine(workers: int | None, scheduler: str | None, log):
             raise SweepError(f"--scheduler: cannot reach {scheduler}: {err}; start one with 'dask scheduler'") from None
         except ValueError as err:
             raise SweepError(f"--scheduler: {scheduler!r} is not an address ({err}); give e.g. tcp://host:8786") from None
+    tornado_log = logging.getLogger("tornado.application")
+    level = tornado_log.level
     try:
         log(f"dashboard: {client.dashboard_link}")
         yield client
@@ -453,6 +455,7 @@ def engine(workers: int | None, scheduler: str | None, log):
         client.close()
         if cluster is not None:
             cluster.close()
+        tornado_log.setLevel(level)  # (raised by _gather after a Ctrl-C)
 
 
 def _gather(client, plan: Plan, todo: list[Case], out: Path, rows: dict, keep_tables: bool, log, task) -> bool:
@@ -489,6 +492,9 @@ def _gather(client, plan: Plan, todo: list[Case], out: Path, rows: dict, keep_ta
                                                               for c in plan.cases], _value_columns(plan)))
             progress(rows)
     except KeyboardInterrupt:
+        # a Ctrl-C inside distributed's sync() makes its cancel callback fail with a NameError that tornado
+        # logs with a traceback (distributed's race, not an error of the run): quiet until the engine closes
+        logging.getLogger("tornado.application").setLevel(logging.CRITICAL)
         for case in todo:  # written (atomically) just before the Ctrl-C, not in the table yet
             record = None if case.id in rows else _read_record(out / "cases" / case.id / "summary.json")
             if record is not None:

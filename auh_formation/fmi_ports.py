@@ -587,8 +587,13 @@ def _len(value) -> str:
 
 
 #: how far fmi2DoStep's currentCommunicationPoint may be from the time the slave reached, in step sizes
-#: (a master that adds up its steps drifts by rounding: 1e-13 s in 20,000 steps of 0.01 s)
+#: (a master that adds up its steps drifts by rounding: 1e-13 s in 20,000 steps of 0.01 s), besides a
+#: rounding error of that time itself (so that a host's short last step is no jump)
 TIME_TOLERANCE = 1e-6
+
+
+def _on_time(current_time: float, reached: float, step_size: float) -> bool:
+    return abs(current_time - reached) <= TIME_TOLERANCE * step_size + 1e-12 * (1.0 + abs(reached))
 
 
 def _step_problem(slave, current_time: float, step_size: float) -> str | None:
@@ -597,7 +602,7 @@ def _step_problem(slave, current_time: float, step_size: float) -> str | None:
         return "fmi2DoStep before fmi2ExitInitializationMode (or after restoring a state taken before it)"
     if not 0.0 < step_size < math.inf:
         return f"communicationStepSize = {step_size!r} s must be a positive finite number"
-    if not abs(current_time - slave.time) <= TIME_TOLERANCE * step_size:
+    if not _on_time(current_time, slave.time, step_size):
         return (f"currentCommunicationPoint = {current_time!r} s, but the last step ended at t = {slave.time!r} s "
                 "(restore an FMU state to step from another time)")
     return None
@@ -608,8 +613,7 @@ def _checked_step(do_step):
     any exception instead of letting one reach pythonfmu's C++ layer (see :func:`fail`)."""
     @functools.wraps(do_step)
     def step(self, current_time, step_size):
-        if not (self.initialized and 0.0 < step_size < math.inf
-                and abs(current_time - self.time) <= TIME_TOLERANCE * step_size):  # (inline: every step)
+        if not (self.initialized and 0.0 < step_size < math.inf and _on_time(current_time, self.time, step_size)):
             self.log(f"{self.instance_name}: {_step_problem(self, current_time, step_size)}; the step was not taken",
                      Fmi2Status.error)
             return False

@@ -91,6 +91,7 @@ def test_a_step_with_a_bad_time_or_size_is_refused_and_the_next_good_one_taken(i
     assert message in last_message(inst) and "the step was not taken" in last_message(inst)
     assert status(inst.fmu.doStep, 0.0, 0.01) == 0
     assert status(inst.fmu.doStep, 0.01 + 1e-12, 0.01) == 0  # a master's rounding is no jump
+    assert status(inst.fmu.doStep, 0.02 + 2e-15, 1e-15) == 0  # nor a host's last step of a rounding residue
 
 
 FIXED = "is a fixed parameter: set it before fmi2ExitInitializationMode, it cannot change during a run"

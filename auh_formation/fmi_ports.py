@@ -201,6 +201,11 @@ class _Element(UnitReal):
         return lambda v: array.__setitem__(i, v)
 
 
+def _a(word: str) -> str:
+    """``word`` with its indefinite article (``an Integer``, ``a Real``)."""
+    return f"{'an' if word[:1].lower() in 'aeiou' else 'a'} {word}"
+
+
 def describe(var, vr: int) -> str:
     """A variable for a message: ``the Integer output 'mode' (valueReference 37)``, or that none has ``vr``."""
     if var is None:
@@ -218,8 +223,20 @@ def refuse_setting(slave, var) -> None:
     if causality == PARAMETER:
         fail(slave, f"{slave.instance_name}: {var.name} is a fixed parameter: set it before "
                     "fmi2ExitInitializationMode, it cannot change during a run", TypeError)
-    fail(slave, f"{slave.instance_name}: {var.name} is {'an' if causality.name[0] in 'aeiou' else 'a'} "
-                f"{causality.name}: only inputs and parameters can be set", TypeError)
+    fail(slave, f"{slave.instance_name}: {var.name} is {_a(causality.name)}: only inputs and parameters can be set",
+         TypeError)
+
+
+def non_finite_input(named) -> str | None:
+    """``input name[i] = value is not finite`` for the first such value of the ``(name, values)`` pairs
+    (a matrix element as ``name[j,k]``, a scalar without an index), or None."""
+    for name, values in named:
+        scalar, values = np.ndim(values) == 0, np.atleast_1d(values)
+        bad = np.argwhere(~np.isfinite(values))
+        if bad.size:
+            index = "" if scalar else "[" + ",".join(str(i + 1) for i in bad[0]) + "]"
+            return f"input {name}{index} = {values[tuple(bad[0])]} is not finite"
+    return None
 
 
 def _variability(causality: Fmi2Causality) -> Fmi2Variability:
@@ -610,19 +627,19 @@ def _step_problem(slave, current_time: float, step_size: float) -> str | None:
 
 def _checked_step(do_step):
     """``do_step`` behind :func:`_step_problem`, returning False (fmi2Discard) with the reason logged for
-    any exception instead of letting one reach pythonfmu's C++ layer (see :func:`fail`)."""
+    any exception instead of letting one reach pythonfmu's C++ layer (see :func:`fail`). A ``do_step``
+    that raises must not have moved its state (its outputs keep their values)."""
     @functools.wraps(do_step)
     def step(self, current_time, step_size):
-        if not (self.initialized and 0.0 < step_size < math.inf and _on_time(current_time, self.time, step_size)):
-            self.log(f"{self.instance_name}: {_step_problem(self, current_time, step_size)}; the step was not taken",
-                     Fmi2Status.error)
-            return False
+        problem = _step_problem(self, current_time, step_size)
+        if problem is not None:
+            return self.refuse_step(problem)
         try:
             return do_step(self, current_time, step_size)
-        except Exception as err:
+        except Exception as err:  # PitchSingularityError, FloatingPointError, a wrong pointer buffer ...
             if not getattr(err, "reported", False):  # (fail() logged it already)
-                self.log(f"{self.instance_name}: step from t = {current_time:.6g} s failed: {type(err).__name__}: "
-                         f"{err}", Fmi2Status.error)
+                self.log(f"{self.instance_name}: step from t = {current_time:.6g} s failed: {err}. "
+                         f"The outputs keep their values at t = {self.time:.6g} s.", Fmi2Status.error)
             return False
     return step
 
@@ -722,8 +739,7 @@ class PortSlave(Fmi2Slave):
         """The variable ``vr`` if it is a ``kind`` (pythonfmu's variable class), else :func:`fail`."""
         var = self.vars.get(vr)
         if not isinstance(var, kind):
-            fail(self, f"{self.instance_name}: {describe(var, vr)} is not {'an' if kind is Integer else 'a'} "
-                       f"{kind.__name__}", TypeError)
+            fail(self, f"{self.instance_name}: {describe(var, vr)} is not {_a(kind.__name__)}", TypeError)
         return var
 
     def set_integer(self, vrs, values):
@@ -748,6 +764,11 @@ class PortSlave(Fmi2Slave):
         if var.setter is None:
             fail(self, f"{self.instance_name}: the {kind.__name__} variable {var.name} cannot be set", TypeError)
         return var
+
+    def refuse_step(self, reason: str) -> bool:
+        """Log why the step is not taken (an FMI error) and return False: fmi2DoStep answers fmi2Discard."""
+        self.log(f"{self.instance_name}: {reason}; the step was not taken", Fmi2Status.error)
+        return False
 
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
         self.time = start_time

@@ -7,7 +7,6 @@ import math
 from dataclasses import fields
 
 import numpy as np
-from pythonfmu.enums import Fmi2Status
 
 from auh_formation import __version__
 from auh_formation.fmi_ports import (
@@ -22,6 +21,7 @@ from auh_formation.fmi_ports import (
     VELOCITY_UNITS,
     PortSlave,
     fail,
+    non_finite_input,
 )
 from auh_formation.kinematics import THETA_LIMIT
 from auh_formation.plant import plant_from_parameters
@@ -103,26 +103,15 @@ class AuhPlant(PortSlave):
         try:
             self.tau_pointer.read()
         except ValueError as err:  # a wrong buffer size
-            self.log(f"{self.instance_name}: {err}; the step was not taken", Fmi2Status.error)
-            return False
+            return self.refuse_step(str(err))
         # in Python floats: the same sums as numpy's, and inf + -inf gives nan without numpy's RuntimeWarning
         load = [a + b for a, b in zip(self.tau.tolist(), self.tau_ext.tolist())]
         if not math.isfinite(sum(load)):  # one cheap test of both inputs; find the culprit only if it fails
-            for name, value in (("tau", self.tau), ("tau_ext", self.tau_ext)):
-                bad = np.flatnonzero(~np.isfinite(value))
-                if bad.size:  # (a sum of finite values can overflow too)
-                    self.log(f"{self.instance_name}: input {name}[{bad[0] + 1}] = {value[bad[0]]} is not finite at "
-                             f"t = {current_time:.6g} s; the step was not taken", Fmi2Status.error)
-                    return False
-        try:
-            self.x = self.model.step(current_time, self.x, load, step_size, self.substeps)
-        except Exception as err:  # PitchSingularityError, FloatingPointError; never let one reach C++
-            self.log(
-                f"{self.instance_name}: step from t = {current_time:.6g} s failed: {err}. "
-                f"The outputs keep their values at t = {self.time:.6g} s.",
-                Fmi2Status.error,
-            )
-            return False
+            problem = non_finite_input((("tau", self.tau), ("tau_ext", self.tau_ext)))
+            if problem is not None:  # (a sum of finite values can overflow too)
+                return self.refuse_step(f"{problem} at t = {current_time:.6g} s")
+        # PitchSingularityError, FloatingPointError: the step wrapper (fmi_ports) logs it, x stays as it was
+        self.x = self.model.step(current_time, self.x, load, step_size, self.substeps)
         self.time = current_time + step_size
         self._publish()
         return True

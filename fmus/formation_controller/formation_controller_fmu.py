@@ -51,6 +51,7 @@ from auh_formation.fmi_ports import (
     VELOCITY_UNITS,
     PortSlave,
     fail,
+    non_finite_input,
 )
 from auh_formation.learning import Experience
 from auh_formation.pointer_ports import GatheredOutput, PointerInput, PointerOutput
@@ -172,20 +173,15 @@ class FormationController(PortSlave):
     def do_step(self, current_time, step_size):
         core = self.core
         was_adapting, was_violated = core.mode, self.funnel_violation
-        try:
-            self.reference_pointer.read()
-            self.eta_pointer.read()
-            shared = self.W_sum_pointer.view()  # the master's buffer, or None: the Real ports
-            W_sum = self.W_sum if shared is None else shared.reshape(self.W_sum.shape)
-            problem = self._input_problem(W_sum, was_adapting == MODE_ADAPTIVE)
-            if problem is not None:
-                self.log(f"{self.instance_name}: {problem} at t = {current_time:.6g} s; the step was not taken",
-                         Fmi2Status.error)
-                return False
-            tau = core.step(current_time, step_size, self.eta, self.eta_d, self.eta_d_dot, W_sum, self.degree)
-        except Exception as err:  # never let an exception reach pythonfmu's C++ layer
-            self.log(f"{self.instance_name}: step from t = {current_time:.6g} s was not taken: {err}", Fmi2Status.error)
-            return False
+        # an exception here (a wrong pointer buffer, tau not finite) moves no state: the step wrapper logs it
+        self.reference_pointer.read()
+        self.eta_pointer.read()
+        shared = self.W_sum_pointer.view()  # the master's buffer, or None: the Real ports
+        W_sum = self.W_sum if shared is None else shared.reshape(self.W_sum.shape)
+        problem = self._input_problem(W_sum, was_adapting == MODE_ADAPTIVE)
+        if problem is not None:
+            return self.refuse_step(f"{problem} at t = {current_time:.6g} s")
+        tau = core.step(current_time, step_size, self.eta, self.eta_d, self.eta_d_dot, W_sum, self.degree)
         self.tau[:] = tau
         self.time = current_time + step_size
         # the event check, at the end of the step on the updated weights (docs/deviations.md D38)
@@ -213,17 +209,8 @@ class FormationController(PortSlave):
         if math.isfinite(sum(self._signals.tolist()) + self.degree) and (
                 not adapting or math.isfinite(np.dot(flat, flat))):
             return None
-        for name, value in (("eta", self.eta), ("eta_d", self.eta_d), ("eta_d_dot", self.eta_d_dot)):
-            bad = np.flatnonzero(~np.isfinite(value))
-            if bad.size:
-                return f"input {name}[{bad[0] + 1}] = {value[bad[0]]} is not finite"
-        if not math.isfinite(self.degree):
-            return f"input degree = {self.degree} is not finite"
-        bad = np.argwhere(~np.isfinite(W_sum))
-        if bad.size and adapting:
-            j, k = bad[0]
-            return f"input W_sum[{j + 1},{k + 1}] = {W_sum[j, k]} is not finite"
-        return None
+        named = [("eta", self.eta), ("eta_d", self.eta_d), ("eta_d_dot", self.eta_d_dot), ("degree", self.degree)]
+        return non_finite_input(named + ([("W_sum", W_sum)] if adapting else []))
 
     def _on_switch(self) -> bool:
         self.log(f"{self.instance_name}: learning window closed, experience mode from t = {self.core.switch_time:.6g} s")

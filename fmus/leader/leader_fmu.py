@@ -64,11 +64,12 @@ class Leader(PortSlave):
             self.reference = trajectory_from_parameters(self.ports.parameters(), self.resources)
         except Exception as err:
             fail(self, f"{self.instance_name}: bad parameter: {err}")
-        self._publish()
+        self._publish(self.reference, self.time)
 
     def do_step(self, current_time, step_size):
-        self.time = current_time + step_size
-        self._publish()
+        t = current_time + step_size
+        self._publish(self.reference, t)  # first: a trajectory that raises leaves the time where it was
+        self.time = t
         return True
 
     def _refresh_initial(self):
@@ -78,7 +79,7 @@ class Leader(PortSlave):
                 reference = trajectory_from_parameters(self.ports.parameters(), self.resources)
             except Exception:  # not valid (yet): exitInitializationMode reports it
                 return
-            self.eta_d[:], self.eta_d_dot[:], self.eta_d_ddot[:] = reference(self.time)
+            self._publish(reference, self.time)
 
-    def _publish(self):
-        self.eta_d[:], self.eta_d_dot[:], self.eta_d_ddot[:] = self.reference(self.time)
+    def _publish(self, reference, t: float):
+        self.eta_d[:], self.eta_d_dot[:], self.eta_d_ddot[:] = reference(t)

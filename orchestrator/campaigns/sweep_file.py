@@ -158,8 +158,8 @@ def parse_sweep(raw: dict, source: Path, digest: str) -> Sweep:
     if not axes and not draws:
         raise SweepError(f"{where}: axes: a sweep needs at least one [[axes]] entry or a [monte_carlo] table")
     sizes = [len(a.values) for a in axes] + ([runs] if runs else [])
-    if math.prod(sizes) > MAX_CASES:
-        raise SweepError(f"{where}: {' x '.join(map(str, sizes))} = {math.prod(sizes)} cases (axes, then Monte Carlo "
+    if (cases := math.prod(sizes)) > MAX_CASES:
+        raise SweepError(f"{where}: {' x '.join(map(str, sizes))} = {cases} cases (axes, then Monte Carlo "
                          f"runs) is more than the {MAX_CASES} a campaign may have; split it into several sweeps")
     return Sweep(source, name, base, seed, dict(overrides), axes, runs, draws, digest)
 
